@@ -1,0 +1,39 @@
+# anyskill — every target installs what it needs on first use (the .install.stamp rule).
+PY ?= python3
+STAMP := .install.stamp
+export PYTHONUNBUFFERED := 1
+
+.PHONY: install assets test bench-sim view-motion train-llc train-text help
+
+help:
+	@echo "make install | assets | test | bench-sim | view-motion CLIP=name OUT=file.gif | train-llc | train-text TEXT=..."
+
+$(STAMP): setup.py
+	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
+	$(PY) -m pip install -q -e ".[dev]"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+# Re-author assets_usd/humanoid.usda from the data folder's MJCF (committed; rerun after editing the MJCF).
+assets: $(STAMP)
+	$(PY) scripts/make_humanoid_usd.py
+
+test: $(STAMP)
+	$(PY) -m pytest tests -q
+
+# Control-steps/s of the env (our kernels in the loop) vs the bare solver, as JSON. GPU: N=1024,4096,16384.
+BENCH_ARGS ?=
+bench-sim: $(STAMP)
+	$(PY) -m anyskill.cli bench-sim $(BENCH_ARGS)
+
+CLIP ?= h_amp_humanoid_walk
+OUT ?= runs/motions/$(CLIP).gif
+view-motion: $(STAMP)
+	$(PY) -m anyskill.cli view-motion $(CLIP) --out $(OUT)
+
+train-llc:
+	@echo "make train-llc: not implemented yet (issue: low-level controller)"; exit 2
+
+train-text:
+	@echo "make train-text: not implemented yet (issue: high-level policy). Closest working command: make view-motion CLIP=h_amp_humanoid_walk"; exit 2

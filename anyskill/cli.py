@@ -1,0 +1,121 @@
+"""The ``anyskill`` command line: ``anyskill bench-sim``, ``anyskill view-motion CLIP``.
+
+Each subcommand is a thin wrapper over a library function; nothing in the library imports this.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _write_json_atomic(data: dict, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _cmd_bench_sim(args) -> None:
+    from .bench import bench_sim
+
+    motion_lib = None
+    if args.reference_reset:
+        from .motion import MotionLib
+        from .sim import resolve_device
+
+        motion_lib = MotionLib(device=str(resolve_device(args.device)).replace("cuda:0", "cuda"))
+    worlds = args.worlds or ([1024, 4096, 16384] if _has_cuda(args.device) else [16])
+    result = bench_sim(worlds, steps=args.steps, warmup=args.warmup, device=args.device, motion_lib=motion_lib)
+    print(json.dumps(result, indent=2))
+    if args.out:
+        _write_json_atomic(result, args.out)
+
+
+def _has_cuda(device: str | None) -> bool:
+    import warp as wp
+
+    return (device or "").startswith("cuda") or (device is None and wp.is_cuda_available())
+
+
+def _cmd_view_motion(args) -> None:
+    import torch
+
+    from .motion import MotionLib
+    from .viz import render_stick_figure_gif
+
+    lib = MotionLib(clips=[_clip_file(args.clip)])
+    frames = lib.clip_frames(0)
+    body_pos = frames.body_pos
+    title = args.clip
+    if args.sim:
+        body_pos, title = _simulate_tracking(lib, frames), f"{args.clip}: reference (grey) vs PD tracking in Newton"
+        body_pos = torch.as_tensor(body_pos)
+    out = render_stick_figure_gif(body_pos.cpu().numpy(), lib.parent_indices, args.out, fps=lib.fps, title=title)
+    print(f"wrote {out}")
+
+
+def _clip_file(name: str) -> str:
+    return name if name.endswith(".npz") else f"{name}.npz"
+
+
+def _simulate_tracking(lib, frames):
+    """Start one world at the clip's first frame and drive PD targets with the clip's joint angles."""
+    import numpy as np
+    import torch
+
+    from .envs import EnvConfig, HumanoidEnv
+    from .sim import SimConfig
+
+    env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu"), reset_mode="default", episode_length=10**9), motion_lib=None)
+    first = lambda x: x[:1].to(env.device, torch.float32)  # noqa: E731
+    ids = torch.zeros(1, dtype=torch.long, device=env.device)
+    env.sim.set_joint_state(ids, first(frames.root_pos), first(frames.root_rot), first(frames.root_lin_vel),
+                            first(frames.root_ang_vel), first(frames.dof_pos), first(frames.dof_vel))
+    env._refresh_observations()
+    offset = torch.as_tensor(env.action_offset.numpy())
+    scale = torch.as_tensor(env.action_scale.numpy())
+    sim_pos = []
+    for t in range(frames.dof_pos.shape[0]):
+        sim_pos.append(env.body_pos_t[0].clone())
+        env.step(((frames.dof_pos[t : t + 1].float() - offset) / scale).clamp(-1, 1))
+    return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="anyskill", description="open-vocabulary physical skills for simulated humanoids")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("bench-sim", help="env vs bare-solver control-steps/s as JSON")
+    p.add_argument("--worlds", type=int, nargs="*", help="world counts (default: 1024 4096 16384 on GPU, 16 on CPU)")
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--warmup", type=int, default=20)
+    p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
+    p.add_argument("--reference-reset", action="store_true", help="reset from motion frames instead of the rest pose")
+    p.add_argument("--out", default=None, help="also write the JSON here")
+    p.set_defaults(func=_cmd_bench_sim)
+
+    p = sub.add_parser("view-motion", help="render a motion clip (and optionally its PD tracking in Newton) to a GIF")
+    p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")
+    p.add_argument("--out", default=None, help="GIF path (default: runs/motions/CLIP.gif)")
+    p.add_argument("--sim", action="store_true", help="also simulate PD tracking of the clip from its first frame")
+    p.set_defaults(func=_cmd_view_motion)
+
+    args = parser.parse_args(argv)
+    if getattr(args, "out", None) is None and args.command == "view-motion":
+        args.out = f"runs/motions/{Path(args.clip).stem}{'_sim' if args.sim else ''}.gif"
+    try:
+        args.func(args)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"anyskill {args.command}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,5 @@
+"""Environments: the vectorized humanoid (and, later, wrappers for the LLC and HLC learners)."""
+
+from .humanoid_env import EnvConfig, HumanoidEnv
+
+__all__ = ["EnvConfig", "HumanoidEnv"]

@@ -1,0 +1,221 @@
+"""The vectorized humanoid environment (rsl-rl ``VecEnv``): PD control, observations, resets.
+
+One control step (30 Hz) is, in order and all on the device: actions -> PD targets
+(``kernels.pd_control``), ``substeps`` solver steps, canonical state gather and observations
+(``kernels.observations``), termination (``kernels.termination``). On CUDA the step is captured
+once in a CUDA graph and replayed. Worlds that terminated are then reset from reference
+motion frames (reference-state init) or the rest pose. The env gives no task reward (zeros):
+style rewards (LLC) and text rewards (HLC) are added by the learners that wrap it.
+
+Observations are returned *after* resets, as rsl-rl expects; the rows each finished world had
+before its reset are in ``extras["observations_before_reset"]`` (what a discriminator needs
+for the last transition of an episode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+from rsl_rl.env import VecEnv
+
+from ..kernels import observations as obs_kernels
+from ..kernels import pd_control, termination
+from ..sim import HumanoidSim, PDMode, SimConfig
+
+__all__ = ["EnvConfig", "HumanoidEnv"]
+
+
+@dataclass
+class EnvConfig:
+    """Episode, observation and reset settings; lengths in control steps, heights in metres."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    episode_length: int = 300
+    key_bodies: tuple[str, ...] = ("right_hand", "left_hand", "right_foot", "left_foot")
+    min_body_height: dict[str, float] = field(default_factory=lambda: {"head": 0.15})
+    termination_min_steps: int = 2
+    max_joint_speed: float = 200.0
+    max_root_distance: float = 1000.0
+    reset_mode: str = "reference"
+    default_root_height: float = 0.89
+    action_range_scale: float = 0.7
+    cuda_graph: bool = True
+
+
+class HumanoidEnv(VecEnv):
+    """N humanoid worlds; actions (num_envs, 28) in [-1, 1]; observations (num_envs, 105)."""
+
+    def __init__(self, cfg: EnvConfig, motion_lib=None, sim: HumanoidSim | None = None):
+        self.cfg = cfg
+        self.sim = sim or HumanoidSim(cfg.sim)
+        self.spec = self.sim.spec
+        self.motion_lib = motion_lib
+        if cfg.reset_mode not in ("reference", "default"):
+            raise ValueError(f"EnvConfig.reset_mode must be 'reference' or 'default', got {cfg.reset_mode!r}")
+        if cfg.reset_mode == "reference" and motion_lib is None:
+            raise ValueError("EnvConfig.reset_mode='reference' needs a MotionLib (or use reset_mode='default')")
+        self.num_envs = self.sim.num_worlds
+        self.num_actions = len(self.spec.dofs)
+        self.max_episode_length = cfg.episode_length
+        self.wp_device = self.sim.device
+        self.device = str(wp.device_to_torch(self.wp_device))
+        if self.device.startswith("cuda"):
+            # One stream for torch and Warp: ordering without syncs, and Warp can capture graphs on it.
+            torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(self.wp_device)))
+        self._build_buffers()
+        self._graph = None
+        self.reset()
+        if cfg.cuda_graph and self.device.startswith("cuda"):
+            with wp.ScopedCapture(self.wp_device) as capture:
+                self._control_step()
+            self._graph = capture.graph
+
+    # ----------------------------------------------------------------------------- buffers
+    def _build_buffers(self) -> None:
+        spec, n, dev = self.spec, self.num_envs, self.wp_device
+        names = spec.body_names
+        for b in list(self.cfg.key_bodies) + list(self.cfg.min_body_height):
+            if b not in names:
+                raise ValueError(f"EnvConfig names body {b!r}, not one of the humanoid's {names}")
+        self.idx = self.sim.index_arrays()
+        joints = [b for b in spec.bodies if b.dofs]
+        starts = np.cumsum([0] + [len(b.dofs) for b in joints])[:-1]
+        self.joint_dof_start = wp.array(starts.astype(np.int32), dtype=wp.int32, device=dev)
+        self.joint_dof_count = wp.array([len(b.dofs) for b in joints], dtype=wp.int32, device=dev)
+        self.key_body_index = wp.array([names.index(b) for b in self.cfg.key_bodies], dtype=wp.int32, device=dev)
+        self.num_obs = obs_kernels.observation_size([len(b.dofs) for b in joints], self.num_actions, len(self.cfg.key_bodies))
+        heights = np.full(len(names), -np.inf, dtype=np.float32)
+        for b, h in self.cfg.min_body_height.items():
+            heights[names.index(b)] = h
+        self.body_min_height = wp.array(heights, dtype=wp.float32, device=dev)
+        lim = spec.dof_limits()
+        offset, scale = pd_control.action_offset_scale(lim[:, 0], lim[:, 1], self.cfg.action_range_scale)
+        self.action_offset = wp.array(offset.astype(np.float32), dtype=wp.float32, device=dev)
+        self.action_scale = wp.array(scale.astype(np.float32), dtype=wp.float32, device=dev)
+        f32 = lambda vals: wp.array(np.array(vals, dtype=np.float32), dtype=wp.float32, device=dev)  # noqa: E731
+        self.dof_ke = f32([d.stiffness for d in spec.dofs])
+        self.dof_kd = f32([d.damping for d in spec.dofs])
+        self.dof_effort_limit = f32([d.effort_limit for d in spec.dofs])
+
+        d, b = self.num_actions, len(names)
+        self.actions = wp.zeros((n, d), dtype=wp.float32, device=dev)
+        self.root_pos = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.root_rot = wp.zeros(n, dtype=wp.quat, device=dev)
+        self.root_lin_vel = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.root_ang_vel = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.dof_pos = wp.zeros((n, d), dtype=wp.float32, device=dev)
+        self.dof_vel = wp.zeros((n, d), dtype=wp.float32, device=dev)
+        self.body_pos = wp.zeros((n, b), dtype=wp.vec3, device=dev)
+        self.obs = wp.zeros((n, self.num_obs), dtype=wp.float32, device=dev)
+        self._episode_length = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.terminated = wp.zeros(n, dtype=wp.bool, device=dev)
+        self.truncated = wp.zeros(n, dtype=wp.bool, device=dev)
+        self.diverged = wp.zeros(n, dtype=wp.bool, device=dev)
+        self.divergence_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        t = wp.to_torch
+        self.actions_t, self.obs_t = t(self.actions), t(self.obs)
+        self.terminated_t, self.truncated_t, self.diverged_t = t(self.terminated), t(self.truncated), t(self.diverged)
+        self.body_pos_t = t(self.body_pos)
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """(num_envs,) int32 steps since each world's reset (shares memory with the kernels)."""
+        return wp.to_torch(self._episode_length)
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        wp.to_torch(self._episode_length).copy_(value)
+
+    # ----------------------------------------------------------------------------- stepping
+    def _refresh_observations(self) -> None:
+        s, i = self.sim, self.idx
+        obs_kernels.launch_gather_humanoid_state(
+            s.views.body_q, s.views.body_qd, s.body_com, s.views.joint_q, s.views.joint_qd,
+            i["body_index"], i["dof_q_index"], i["dof_qd_index"],
+            self.root_pos, self.root_rot, self.root_lin_vel, self.root_ang_vel, self.dof_pos, self.dof_vel, self.body_pos,
+        )
+        obs_kernels.launch_humanoid_observations(
+            self.root_pos, self.root_rot, self.root_lin_vel, self.root_ang_vel, self.dof_pos, self.dof_vel, self.body_pos,
+            self.joint_dof_start, self.joint_dof_count, self.key_body_index, self.obs,
+        )
+
+    def _apply_torques(self) -> None:
+        s, i = self.sim, self.idx
+        pd_control.launch_pd_torques(
+            self.actions, self.action_offset, self.action_scale, i["dof_q_index"], i["dof_qd_index"],
+            self.dof_ke, self.dof_kd, self.dof_effort_limit, s.views.joint_q, s.views.joint_qd, s.joint_f,
+        )
+
+    def _control_step(self) -> None:
+        """Everything of one control step that runs on the device (the part captured in a graph)."""
+        if self.sim.cfg.pd_mode == PDMode.EXPLICIT:
+            self.sim.simulate(pre_substep=self._apply_torques)
+        else:
+            pd_control.launch_pd_targets(self.actions, self.action_offset, self.action_scale, self.idx["dof_q_index"], self.sim.joint_target_q)
+            self.sim.simulate()
+        self._refresh_observations()
+        c = self.cfg
+        termination.launch_termination(
+            self.body_pos, self.body_min_height, self.sim.views.joint_q, self.sim.views.joint_qd,
+            max_episode_length=c.episode_length, min_steps=c.termination_min_steps, max_joint_speed=c.max_joint_speed,
+            max_root_distance=c.max_root_distance, episode_length=self._episode_length, terminated=self.terminated,
+            truncated=self.truncated, diverged=self.diverged, divergence_count=self.divergence_count,
+        )
+
+    def get_observations(self) -> TensorDict:
+        return TensorDict({"policy": self.obs_t}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Advance all worlds one control step; reset the finished ones. actions: (num_envs, num_actions)."""
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        self.actions_t.copy_(actions)
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._control_step()
+        dones = self.terminated_t | self.truncated_t
+        extras = {
+            "time_outs": self.truncated_t.clone(),
+            "observations_before_reset": self.obs_t.clone(),
+            "log": {"/fall_rate": (self.terminated_t & ~self.diverged_t).float().mean()},
+        }
+        done_ids = dones.nonzero(as_tuple=False).flatten()
+        if done_ids.numel():
+            self.reset(done_ids)
+        rewards = torch.zeros(self.num_envs, device=self.device)
+        return self.get_observations(), rewards, dones, extras
+
+    def divergence_total(self) -> int:
+        """Worlds reset for numerical divergence since the env was built (reads the device counter)."""
+        return int(self.divergence_count.numpy()[0])
+
+    # ----------------------------------------------------------------------------- resets
+    def reset(self, world_ids: torch.Tensor | None = None) -> TensorDict:
+        """Reset ``world_ids`` (all when None) from reference frames or the rest pose."""
+        if world_ids is None:
+            world_ids = torch.arange(self.num_envs, device=self.device)
+        n = world_ids.numel()
+        if self.cfg.reset_mode == "reference":
+            ml = self.motion_lib
+            clips = ml.sample_clips(n)
+            st = ml.state_at(clips, ml.sample_times(clips))
+            state = (st.root_pos, st.root_rot, st.root_lin_vel, st.root_ang_vel, st.dof_pos, st.dof_vel)
+            state = tuple(x.to(self.device, torch.float32) for x in state)
+        else:
+            zeros3 = torch.zeros(n, 3, device=self.device)
+            root_pos = zeros3.clone()
+            root_pos[:, 2] = self.cfg.default_root_height
+            root_rot = torch.zeros(n, 4, device=self.device)
+            root_rot[:, 3] = 1.0
+            zeros_d = torch.zeros(n, self.num_actions, device=self.device)
+            state = (root_pos, root_rot, zeros3, zeros3.clone(), zeros_d, zeros_d.clone())
+        self.sim.set_joint_state(world_ids, *state)
+        self.episode_length_buf[world_ids] = 0
+        self._refresh_observations()
+        return self.get_observations()

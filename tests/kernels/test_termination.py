@@ -1,0 +1,54 @@
+"""Termination kernel on hand-built cases (CPU)."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from anyskill.kernels import termination
+
+DEV = "cpu"
+
+
+def _run(heights, q, qd, steps, *, min_steps=2, max_len=10, max_speed=50.0):
+    n = len(steps)
+    body_pos = np.zeros((n, 3, 3), np.float32)
+    body_pos[:, :, 2] = heights
+    out = {k: wp.zeros(n, dtype=wp.bool, device=DEV) for k in ("terminated", "truncated", "diverged")}
+    count = wp.zeros(1, dtype=wp.int32, device=DEV)
+    ep = wp.array(np.array(steps, np.int32), dtype=wp.int32, device=DEV)
+    termination.launch_termination(
+        wp.array(body_pos, dtype=wp.vec3, device=DEV),
+        wp.array(np.array([-np.inf, -np.inf, 0.15], np.float32), dtype=wp.float32, device=DEV),  # head = body 2
+        wp.array(np.asarray(q, np.float32), dtype=wp.float32, device=DEV),
+        wp.array(np.asarray(qd, np.float32), dtype=wp.float32, device=DEV),
+        max_episode_length=max_len, min_steps=min_steps, max_joint_speed=max_speed, max_root_distance=100.0,
+        episode_length=ep, divergence_count=count, **out,
+    )
+    return {k: v.numpy().tolist() for k, v in out.items()}, ep.numpy().tolist(), int(count.numpy()[0])
+
+
+class TestTermination:
+    def test_fall_time_limit_and_divergence(self):
+        heights = [
+            [0.9, 0.1, 1.3],  # standing (a foot low is fine)
+            [0.3, 0.1, 0.10],  # head under 0.15 m -> fall
+            [0.3, 0.1, 0.10],  # same, but only 0 steps old -> not yet counted
+            [0.9, 0.1, 1.3],  # time limit reached
+            [0.9, 0.1, 1.3],  # NaN coordinate -> diverged
+            [0.9, 0.1, 1.3],  # too fast -> diverged
+        ]
+        q = np.zeros((6, 4))
+        q[4, 2] = np.nan
+        qd = np.zeros((6, 3))
+        qd[5, 1] = 80.0
+        flags, ep, count = _run(heights, q, qd, steps=[3, 3, 0, 9, 3, 3])
+        assert ep == [4, 4, 1, 10, 4, 4]
+        assert flags["terminated"] == [False, True, False, False, True, True]
+        assert flags["truncated"] == [False, False, False, True, False, False]
+        assert flags["diverged"] == [False, False, False, False, True, True]
+        assert count == 2
+
+    def test_a_fall_at_the_time_limit_is_a_termination_not_a_timeout(self):
+        flags, _, _ = _run([[0.3, 0.1, 0.1]], np.zeros((1, 2)), np.zeros((1, 2)), steps=[9])
+        assert flags["terminated"] == [True] and flags["truncated"] == [False]
