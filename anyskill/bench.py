@@ -4,7 +4,9 @@
 over worlds of (a) the full env step — PD targets, solver substeps, state gather,
 observations, termination and resets of finished worlds (random actions, so worlds do fall
 and reset) — and (b) the bare solver loop over the same model (the same number of substeps,
-no kernels of ours). Both are CUDA-graph captured on the GPU; the ratio is our overhead.
+no kernels of ours). Physics cost depends on the state (a fallen humanoid has more contacts),
+so both run over the same states: blocks of steps replayed from one snapshot. Both are
+CUDA-graph captured on the GPU; the ratio is our overhead.
 """
 
 from __future__ import annotations
@@ -26,39 +28,68 @@ def _sync(device: str) -> None:
     wp.synchronize_device(device)
 
 
-def _time_env(env: HumanoidEnv, steps: int, warmup: int) -> float:
+class _Snapshot:
+    """A copy of the simulator state (and episode counters) to replay a block from the same start."""
+
+    def __init__(self, env: HumanoidEnv):
+        s = env.sim.state_0
+        self.arrays = [(a, wp.clone(a)) for a in (s.joint_q, s.joint_qd, s.body_q, s.body_qd, env._episode_length)]
+
+    def restore(self) -> None:
+        for dst, src in self.arrays:
+            wp.copy(dst, src)
+
+
+def _paired_rates(env: HumanoidEnv, blocks: int, block_steps: int, warmup: int) -> tuple[float, float]:
+    """(env, bare) control-steps/s over the same states: each block runs the env from a snapshot,
+    then the bare solver graph from the same snapshot (PD targets held from the env's last step),
+    then continues the env from where the env left it. Random actions make worlds fall and reset."""
+    sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(0)
     actions = torch.empty(env.num_envs, env.num_actions, device=env.device)
-    for i in range(warmup + steps):
-        if i == warmup:
-            _sync(env.wp_device)
-            t0 = time.perf_counter()
-        actions.uniform_(-1.0, 1.0, generator=gen)
-        env.step(actions)
-    _sync(env.wp_device)
-    return steps * env.num_envs / (time.perf_counter() - t0)
 
+    def env_steps(k):
+        for _ in range(k):
+            actions.uniform_(-1.0, 1.0, generator=gen)
+            env.step(actions)
 
-def _time_bare_solver(env: HumanoidEnv, steps: int, warmup: int) -> float:
-    sim = env.sim
     graph = None
     if env.device.startswith("cuda"):
         with wp.ScopedCapture(sim.device) as capture:
             sim.simulate()
         graph = capture.graph
-    for i in range(warmup + steps):
-        if i == warmup:
-            _sync(sim.device)
-            t0 = time.perf_counter()
-        if graph is not None:
-            wp.capture_launch(graph)
-        else:
-            sim.simulate()
-    _sync(sim.device)
-    return steps * sim.num_worlds / (time.perf_counter() - t0)
+
+    def bare_steps(k):
+        for _ in range(k):
+            if graph is not None:
+                wp.capture_launch(graph)
+            else:
+                sim.simulate()
+
+    env_steps(warmup)
+    bare_steps(2)
+    t_env = t_bare = 0.0
+    for _ in range(blocks):
+        start = _Snapshot(env)
+        _sync(sim.device)
+        t0 = time.perf_counter()
+        env_steps(block_steps)
+        _sync(sim.device)
+        t_env += time.perf_counter() - t0
+        end = _Snapshot(env)
+        start.restore()
+        _sync(sim.device)
+        t0 = time.perf_counter()
+        bare_steps(block_steps)
+        _sync(sim.device)
+        t_bare += time.perf_counter() - t0
+        end.restore()
+    total = blocks * block_steps * env.num_envs
+    return total / t_env, total / t_bare
 
 
-def bench_sim(world_counts: list[int], *, steps: int = 200, warmup: int = 20, device: str | None = None, motion_lib=None) -> dict:
+def bench_sim(world_counts: list[int], *, blocks: int = 10, block_steps: int = 20, warmup: int = 20,
+              device: str | None = None, motion_lib=None) -> dict:
     """Control-steps/s (summed over worlds) of the env and of the bare solver for each world count."""
     device = resolve_device(device)
     results = []
@@ -67,8 +98,7 @@ def bench_sim(world_counts: list[int], *, steps: int = 200, warmup: int = 20, de
         t_build = time.perf_counter()
         env = HumanoidEnv(cfg, motion_lib=motion_lib)
         build_s = time.perf_counter() - t_build
-        env_rate = _time_env(env, steps, warmup)
-        bare_rate = _time_bare_solver(env, steps, warmup)
+        env_rate, bare_rate = _paired_rates(env, blocks, block_steps, warmup)
         results.append(
             {
                 "num_worlds": n,
@@ -88,7 +118,8 @@ def bench_sim(world_counts: list[int], *, steps: int = 200, warmup: int = 20, de
         "device_name": dev_name,
         "physics_hz": SimConfig().physics_hz,
         "control_hz": SimConfig().control_hz,
-        "steps": steps,
+        "blocks": blocks,
+        "block_steps": block_steps,
         "warmup": warmup,
         "reset_mode": "reference" if motion_lib else "default",
         "warp": wp.__version__,

@@ -30,9 +30,9 @@ def _cmd_bench_sim(args) -> None:
         from .motion import MotionLib
         from .sim import resolve_device
 
-        motion_lib = MotionLib(device=str(resolve_device(args.device)).replace("cuda:0", "cuda"))
+        motion_lib = MotionLib(device=resolve_device(args.device))
     worlds = args.worlds or ([1024, 4096, 16384] if _has_cuda(args.device) else [16])
-    result = bench_sim(worlds, steps=args.steps, warmup=args.warmup, device=args.device, motion_lib=motion_lib)
+    result = bench_sim(worlds, blocks=args.blocks, block_steps=args.block_steps, warmup=args.warmup, device=args.device, motion_lib=motion_lib)
     print(json.dumps(result, indent=2))
     if args.out:
         _write_json_atomic(result, args.out)
@@ -94,7 +94,8 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("bench-sim", help="env vs bare-solver control-steps/s as JSON")
     p.add_argument("--worlds", type=int, nargs="*", help="world counts (default: 1024 4096 16384 on GPU, 16 on CPU)")
-    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--blocks", type=int, default=10, help="timed blocks (env and bare solver from the same snapshot)")
+    p.add_argument("--block-steps", type=int, default=20, help="control steps per block")
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
     p.add_argument("--reference-reset", action="store_true", help="reset from motion frames instead of the rest pose")

@@ -20,6 +20,7 @@ import warp as wp
 
 from .asset import HumanoidSpec, load_humanoid_spec
 from .paths import humanoid_usd_path
+from .rotations import quat_rotate
 
 __all__ = ["PDMode", "SimConfig", "HumanoidSim", "resolve_device", "model_dof_names"]
 
@@ -146,6 +147,7 @@ class HumanoidSim:
             integrator=cfg.integrator,
             cone=cfg.cone,
         )
+        self._quiet_iteration_warnings()
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -157,6 +159,20 @@ class HumanoidSim:
         self.joint_f = self.control.joint_f.reshape((n, self.dofs_per_world))
         self.body_com = self.model.body_com.reshape((n, self.bodies_per_world))
         self._reset_mask = wp.zeros(n, dtype=wp.bool, device=self.device)
+        tdev = wp.device_to_torch(self.device)
+        self._dof_q_index_t = torch.as_tensor(self.dof_q_index_np, dtype=torch.long, device=tdev)
+        self._dof_qd_index_t = torch.as_tensor(self.dof_qd_index_np, dtype=torch.long, device=tdev)
+        self._root_com_t = wp.to_torch(self.body_com)[:, int(self.body_index_np[0])]
+
+    def _quiet_iteration_warnings(self) -> None:
+        """MuJoCo-Warp prints a line whenever any world hits the solver's iteration cap; with
+        thousands of flailing worlds that is every step. Capacity overflows (contacts,
+        constraints) still warn."""
+        opt = getattr(getattr(self.solver, "mjw_model", None), "opt", None)
+        if opt is not None and hasattr(opt, "warn_overflow"):
+            import mujoco_warp as mjw
+
+            opt.warn_overflow = int(opt.warn_overflow) & ~int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
 
     # ----------------------------------------------------------------------------- layout
     def _name_maps(self, world) -> None:
@@ -244,16 +260,11 @@ class HumanoidSim:
         ids = world_ids.long()
         jq[ids, qs : qs + 3] = root_pos
         jq[ids, qs + 3 : qs + 7] = root_rot
-        com = wp.to_torch(self.body_com)[ids, int(self.body_index_np[0])]
-        from .rotations import quat_rotate
-
-        v_com = root_lin_vel + torch.cross(root_ang_vel, quat_rotate(root_rot, com), dim=-1)
+        v_com = root_lin_vel + torch.cross(root_ang_vel, quat_rotate(root_rot, self._root_com_t[ids]), dim=-1)
         jqd[ids, ds : ds + 3] = v_com
         jqd[ids, ds + 3 : ds + 6] = root_ang_vel
-        q_idx = torch.as_tensor(self.dof_q_index_np, device=jq.device).long()
-        qd_idx = torch.as_tensor(self.dof_qd_index_np, device=jq.device).long()
-        jq[ids[:, None], q_idx[None, :]] = dof_pos
-        jqd[ids[:, None], qd_idx[None, :]] = dof_vel
+        jq[ids[:, None], self._dof_q_index_t[None, :]] = dof_pos
+        jqd[ids[:, None], self._dof_qd_index_t[None, :]] = dof_vel
         mask = wp.to_torch(self._reset_mask)
         mask.zero_()
         mask[ids] = True

@@ -15,6 +15,7 @@ for the last transition of an episode).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -197,25 +198,34 @@ class HumanoidEnv(VecEnv):
 
     # ----------------------------------------------------------------------------- resets
     def reset(self, world_ids: torch.Tensor | None = None) -> TensorDict:
-        """Reset ``world_ids`` (all when None) from reference frames or the rest pose."""
+        """Reset ``world_ids`` (all when None) from sampled reference frames or the rest pose."""
         if world_ids is None:
             world_ids = torch.arange(self.num_envs, device=self.device)
         n = world_ids.numel()
         if self.cfg.reset_mode == "reference":
             ml = self.motion_lib
             clips = ml.sample_clips(n)
-            st = ml.state_at(clips, ml.sample_times(clips))
-            state = (st.root_pos, st.root_rot, st.root_lin_vel, st.root_ang_vel, st.dof_pos, st.dof_vel)
-            state = tuple(x.to(self.device, torch.float32) for x in state)
+            state = ml.state_at(clips, ml.sample_times(clips), with_bodies=False)
         else:
-            zeros3 = torch.zeros(n, 3, device=self.device)
-            root_pos = zeros3.clone()
-            root_pos[:, 2] = self.cfg.default_root_height
-            root_rot = torch.zeros(n, 4, device=self.device)
-            root_rot[:, 3] = 1.0
-            zeros_d = torch.zeros(n, self.num_actions, device=self.device)
-            state = (root_pos, root_rot, zeros3, zeros3.clone(), zeros_d, zeros_d.clone())
-        self.sim.set_joint_state(world_ids, *state)
+            state = self.rest_state(n)
+        return self.reset_to(world_ids, state)
+
+    def rest_state(self, n: int) -> SimpleNamespace:
+        """n copies of the rest pose: upright at ``default_root_height``, all joint angles and velocities zero."""
+        zeros3 = torch.zeros(n, 3, device=self.device)
+        root_pos = zeros3.clone()
+        root_pos[:, 2] = self.cfg.default_root_height
+        root_rot = torch.zeros(n, 4, device=self.device)
+        root_rot[:, 3] = 1.0
+        zeros_d = torch.zeros(n, self.num_actions, device=self.device)
+        return SimpleNamespace(root_pos=root_pos, root_rot=root_rot, root_lin_vel=zeros3, root_ang_vel=zeros3,
+                               dof_pos=zeros_d, dof_vel=zeros_d)
+
+    def reset_to(self, world_ids: torch.Tensor, state) -> TensorDict:
+        """Put worlds in ``state`` (anything with root_pos/rot/lin_vel/ang_vel, dof_pos/vel; e.g. a MotionState)."""
+        fields = ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")
+        values = [getattr(state, f).to(self.device, torch.float32) for f in fields]
+        self.sim.set_joint_state(world_ids.to(self.device), *values)
         self.episode_length_buf[world_ids] = 0
         self._refresh_observations()
         return self.get_observations()

@@ -1,0 +1,107 @@
+"""The vectorized env on Warp's CPU device: reference-state init, stepping, resets, divergence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from anyskill.envs import EnvConfig, HumanoidEnv
+from anyskill.kernels import observations as ok
+from anyskill.motion import MotionLib
+from anyskill.sim import PDMode, SimConfig
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def motion_lib():
+    return MotionLib(device="cpu")
+
+
+@pytest.fixture(scope="module")
+def env(motion_lib):
+    return HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu")), motion_lib=motion_lib)
+
+
+def _motion_obs(env, st) -> np.ndarray:
+    """The observation kernel applied to motion data (the discriminator's 'real' features)."""
+    f = lambda x, dt=wp.float32: wp.from_torch(x.float().contiguous(), dtype=dt)  # noqa: E731
+    obs = wp.zeros((st.root_pos.shape[0], env.num_obs), dtype=wp.float32, device="cpu")
+    ok.launch_humanoid_observations(
+        f(st.root_pos, wp.vec3), f(st.root_rot, wp.quat), f(st.root_lin_vel, wp.vec3), f(st.root_ang_vel, wp.vec3),
+        f(st.dof_pos), f(st.dof_vel), f(st.body_pos, wp.vec3), env.joint_dof_start, env.joint_dof_count, env.key_body_index, obs,
+    )
+    return obs.numpy()
+
+
+class TestReferenceStateInit:
+    def test_sim_bodies_equal_motion_fk_after_setting_frames(self, env, motion_lib):
+        gen = torch.Generator().manual_seed(0)
+        clips = motion_lib.sample_clips(N, generator=gen)
+        st = motion_lib.state_at(clips, motion_lib.sample_times(clips, generator=gen))
+        env.reset_to(torch.arange(N), st)
+        np.testing.assert_allclose(env.body_pos_t.numpy(), st.body_pos.numpy(), atol=1e-3)
+        body_q = wp.to_torch(env.sim.views.body_q).numpy()[:, env.sim.body_index_np]
+        np.testing.assert_allclose(body_q[:, :, :3], st.body_pos.numpy(), atol=1e-3)
+
+    def test_sim_observations_equal_motion_observations(self, env, motion_lib):
+        gen = torch.Generator().manual_seed(1)
+        clips = motion_lib.sample_clips(N, generator=gen)
+        st = motion_lib.state_at(clips, motion_lib.sample_times(clips, generator=gen))
+        env.reset_to(torch.arange(N), st)
+        np.testing.assert_allclose(env.obs_t.numpy(), _motion_obs(env, st), atol=2e-3)
+
+
+class TestStepping:
+    def test_random_actions_stay_finite_and_shaped(self, env):
+        env.reset()
+        gen = torch.Generator().manual_seed(2)
+        for _ in range(10):
+            obs, rew, dones, extras = env.step(torch.rand(N, env.num_actions, generator=gen) * 2 - 1)
+        assert obs["policy"].shape == (N, 105) and rew.shape == (N,) and dones.shape == (N,)
+        assert torch.isfinite(obs["policy"]).all()
+        assert extras["time_outs"].dtype == torch.bool
+
+    def test_time_limit_resets_and_keeps_pre_reset_rows(self, motion_lib):
+        cfg = EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), episode_length=3, reset_mode="default")
+        env = HumanoidEnv(cfg)
+        for step in range(3):
+            obs, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
+        assert dones.all() and extras["time_outs"].all()
+        assert env.episode_length_buf.tolist() == [0, 0]
+        np.testing.assert_allclose(obs["policy"][:, 0].numpy(), cfg.default_root_height, atol=1e-6)  # rest pose
+        assert (extras["observations_before_reset"][:, 0] < cfg.default_root_height - 1e-3).all()  # sank while stepping
+
+    def test_a_diverged_world_is_reset_and_counted_not_fatal(self, env):
+        env.reset()
+        before = env.divergence_total()
+        wp.to_torch(env.sim.views.joint_q)[1, 10] = float("nan")
+        _, _, dones, _ = env.step(torch.zeros(N, env.num_actions))
+        assert dones[1] and env.divergence_total() == before + 1
+        for _ in range(3):
+            obs, _, _, _ = env.step(torch.zeros(N, env.num_actions))
+        assert torch.isfinite(obs["policy"]).all()
+        assert env.divergence_total() == before + 1
+
+    def test_implicit_pd_is_stable_under_random_actions(self):
+        env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=4, device="cpu", pd_mode=PDMode.IMPLICIT), reset_mode="default"))
+        gen = torch.Generator().manual_seed(3)
+        for _ in range(45):
+            env.step(torch.rand(4, env.num_actions, generator=gen) * 2 - 1)
+        assert env.divergence_total() == 0
+
+
+class TestBadConfig:
+    def test_unknown_key_body_is_named(self):
+        with pytest.raises(ValueError, match="left_paw"):
+            HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu"), key_bodies=("left_paw",), reset_mode="default"))
+
+    def test_reference_reset_without_motions_is_explained(self):
+        with pytest.raises(ValueError, match="MotionLib"):
+            HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu")))
+
+    def test_missing_asset_names_the_path(self, tmp_path):
+        with pytest.raises(FileNotFoundError, match="nothere.usda"):
+            HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu", asset_path=str(tmp_path / "nothere.usda")), reset_mode="default"))
