@@ -42,16 +42,19 @@ class _Snapshot:
 
 def _paired_rates(env: HumanoidEnv, blocks: int, block_steps: int, warmup: int) -> tuple[float, float]:
     """(env, bare) control-steps/s over the same states: each block runs the env from a snapshot,
-    then the bare solver graph from the same snapshot (PD targets held from the env's last step),
-    then continues the env from where the env left it. Random actions make worlds fall and reset."""
+    recording the PD targets its kernel wrote, then the bare solver graph from the same snapshot
+    replaying those targets (a device copy per step), then continues the env where it left off.
+    Random actions make worlds fall and reset; the bare loop has no resets."""
     sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(0)
     actions = torch.empty(env.num_envs, env.num_actions, device=env.device)
+    targets = [wp.clone(sim.control.joint_target_q) for _ in range(block_steps)]
 
     def env_steps(k):
-        for _ in range(k):
+        for i in range(k):
             actions.uniform_(-1.0, 1.0, generator=gen)
             env.step(actions)
+            wp.copy(targets[i % block_steps], sim.control.joint_target_q)
 
     graph = None
     if env.device.startswith("cuda"):
@@ -60,7 +63,8 @@ def _paired_rates(env: HumanoidEnv, blocks: int, block_steps: int, warmup: int) 
         graph = capture.graph
 
     def bare_steps(k):
-        for _ in range(k):
+        for i in range(k):
+            wp.copy(sim.control.joint_target_q, targets[i % block_steps])
             if graph is not None:
                 wp.capture_launch(graph)
             else:

@@ -461,6 +461,27 @@ class MotionLib:
         return MotionState(root_pos, root_rot, lerp("root_lin_vel"), lerp("root_ang_vel"), dof_pos, lerp("dof_vel"),
                            body_pos, body_rot, local_rot)  # fmt: skip
 
+    def frame_table(self) -> dict[str, Tensor]:
+        """Flat per-clip and per-frame tensors for sampling on the device (``kernels.resets``).
+
+        Per clip (C,): ``clip_cdf`` (cumulative sampling weights), ``clip_start`` (first row),
+        ``clip_num_frames``, ``clip_fps``, ``clip_duration`` [s]. Per frame (F, ...): ``root_pos``,
+        ``root_rot``, ``root_lin_vel``, ``root_ang_vel``, ``dof_pos``, ``dof_next`` (the next
+        frame as angles nearest this one), ``dof_vel``. Per DOF (D,): ``dof_center`` [rad], the
+        middle of the joint range that angles are wrapped around.
+        """
+        cdf = torch.cumsum(self.weights.double(), 0)
+        fr = self._frames
+        return {
+            "clip_cdf": (cdf / cdf[-1]).float(),
+            "clip_start": self._start.int(),
+            "clip_num_frames": self.num_frames.int(),
+            "clip_fps": self.fps,
+            "clip_duration": self.durations,
+            **{k: fr[k] for k in ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_next", "dof_vel")},
+            "dof_center": (0.5 * (self.dof_map.lower + self.dof_map.upper)).float(),
+        }
+
     def clip_frames(self, clip_id: int) -> MotionState:
         """Every frame of one clip as stored (bodies by FK of the data's local rotations); leading dim T."""
         s = int(self._start[clip_id])

@@ -19,6 +19,7 @@ import torch
 import warp as wp
 
 from .asset import HumanoidSpec, load_humanoid_spec
+from .kernels.resets import zero_masked_rows
 from .paths import humanoid_usd_path
 from .rotations import quat_rotate
 
@@ -268,12 +269,14 @@ class HumanoidSim:
         mask = wp.to_torch(self._reset_mask)
         mask.zero_()
         mask[ids] = True
-        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self._reset_mask)
-        self._clear_solver_history(ids)
+        self.refresh_reset_worlds(self._reset_mask)
 
-    def _clear_solver_history(self, ids: torch.Tensor) -> None:
-        """Forget MuJoCo's warm start for reset worlds, so a diverged world cannot poison its next episode."""
-        data = getattr(self.solver, "mjw_data", None)
-        warm = getattr(data, "qacc_warmstart", None) if data is not None else None
+    def refresh_reset_worlds(self, mask: wp.array) -> None:
+        """After joint state was written for the worlds in ``mask`` (num_worlds,) bool: body poses by FK,
+        and MuJoCo's warm start forgotten so a diverged world cannot poison its next episode."""
+        import newton
+
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=mask)
+        warm = getattr(getattr(self.solver, "mjw_data", None), "qacc_warmstart", None)
         if warm is not None and warm.ndim == 2 and warm.shape[0] == self.num_worlds:
-            wp.to_torch(warm)[ids] = 0.0
+            wp.launch(zero_masked_rows, dim=warm.shape, inputs=[mask, warm], device=self.device)

@@ -2,9 +2,10 @@
 
 One control step (30 Hz) is, in order and all on the device: actions -> PD targets
 (``kernels.pd_control``), ``substeps`` solver steps, canonical state gather and observations
-(``kernels.observations``), termination (``kernels.termination``). On CUDA the step is captured
-once in a CUDA graph and replayed. Worlds that terminated are then reset from reference
-motion frames (reference-state init) or the rest pose. The env gives no task reward (zeros):
+(``kernels.observations``), termination (``kernels.termination``), then resets of the worlds
+that finished (``kernels.resets``: reference-state init from motion frames, or the rest pose)
+and their observations. On CUDA the whole step is captured once in a CUDA graph and replayed:
+no host round trip per step. The env gives no task reward (zeros):
 style rewards (LLC) and text rewards (HLC) are added by the learners that wrap it.
 
 Observations are returned *after* resets, as rsl-rl expects; the rows each finished world had
@@ -25,7 +26,7 @@ from tensordict import TensorDict
 from rsl_rl.env import VecEnv
 
 from ..kernels import observations as obs_kernels
-from ..kernels import pd_control, termination
+from ..kernels import pd_control, resets, termination
 from ..sim import HumanoidSim, PDMode, SimConfig
 
 __all__ = ["EnvConfig", "HumanoidEnv"]
@@ -43,7 +44,9 @@ class EnvConfig:
     max_joint_speed: float = 200.0
     max_root_distance: float = 1000.0
     reset_mode: str = "reference"
+    reference_init_prob: float = 1.0
     default_root_height: float = 0.89
+    seed: int = 0
     action_range_scale: float = 0.7
     cuda_graph: bool = True
 
@@ -118,10 +121,34 @@ class HumanoidEnv(VecEnv):
         self.truncated = wp.zeros(n, dtype=wp.bool, device=dev)
         self.diverged = wp.zeros(n, dtype=wp.bool, device=dev)
         self.divergence_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.obs_before_reset = wp.zeros((n, self.num_obs), dtype=wp.float32, device=dev)
+        self.force_reset = wp.zeros(n, dtype=wp.bool, device=dev)
+        self.reset_mask = wp.zeros(n, dtype=wp.bool, device=dev)
+        self.reset_clip = wp.full(n, -1, dtype=wp.int32, device=dev)
+        self.reset_time = wp.zeros(n, dtype=wp.float32, device=dev)
+        self.reset_counter = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._motion_table = self._build_motion_table()
         t = wp.to_torch
-        self.actions_t, self.obs_t = t(self.actions), t(self.obs)
+        self.actions_t, self.obs_t, self.obs_before_reset_t = t(self.actions), t(self.obs), t(self.obs_before_reset)
+        self.force_reset_t, self.reset_clip_t, self.reset_time_t = t(self.force_reset), t(self.reset_clip), t(self.reset_time)
         self.terminated_t, self.truncated_t, self.diverged_t = t(self.terminated), t(self.truncated), t(self.diverged)
         self.body_pos_t = t(self.body_pos)
+
+    def _build_motion_table(self) -> list:
+        """The motion frames as Warp arrays, in ``kernels.resets.reset_worlds`` argument order."""
+        dev, d = self.wp_device, self.num_actions
+        if self.motion_lib is None or self.cfg.reset_mode == "default":
+            empty = lambda dtype, shape=0: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+            return [empty(wp.float32), empty(wp.int32), empty(wp.int32), empty(wp.float32), empty(wp.float32),
+                    empty(wp.vec3), empty(wp.quat), empty(wp.vec3), empty(wp.vec3), empty(wp.float32, (0, d)),
+                    empty(wp.float32, (0, d)), empty(wp.float32, (0, d)), wp.zeros(d, dtype=wp.float32, device=dev)]
+        tab = {k: v.to(self.device).contiguous() for k, v in self.motion_lib.frame_table().items()}
+        self._motion_tensors = tab  # the Warp views below share this memory: keep it alive
+        dtypes = {"root_pos": wp.vec3, "root_rot": wp.quat, "root_lin_vel": wp.vec3, "root_ang_vel": wp.vec3,
+                  "clip_start": wp.int32, "clip_num_frames": wp.int32}
+        order = ("clip_cdf", "clip_start", "clip_num_frames", "clip_fps", "clip_duration", "root_pos", "root_rot",
+                 "root_lin_vel", "root_ang_vel", "dof_pos", "dof_next", "dof_vel", "dof_center")
+        return [wp.from_torch(tab[k], dtype=dtypes.get(k, wp.float32)) for k in order]
 
     @property
     def episode_length_buf(self) -> torch.Tensor:
@@ -167,12 +194,31 @@ class HumanoidEnv(VecEnv):
             max_root_distance=c.max_root_distance, episode_length=self._episode_length, terminated=self.terminated,
             truncated=self.truncated, diverged=self.diverged, divergence_count=self.divergence_count,
         )
+        wp.copy(self.obs_before_reset, self.obs)
+        self._reset_finished(use_done_flags=True)
+
+    def _reset_finished(self, use_done_flags: bool) -> None:
+        """Reset worlds that finished this step (and those in ``force_reset``), then refresh observations."""
+        s, c = self.sim, self.cfg
+        prob = c.reference_init_prob if c.reset_mode == "reference" else 0.0
+        wp.launch(
+            resets.reset_worlds,
+            dim=self.num_envs,
+            inputs=[self.terminated, self.truncated, self.force_reset, int(use_done_flags), c.seed, self.reset_counter,
+                    prob, c.default_root_height, *self._motion_table, s.root_q_start, s.root_qd_start,
+                    int(s.body_index_np[0]), self.idx["dof_q_index"], self.idx["dof_qd_index"], s.body_com],
+            outputs=[s.views.joint_q, s.views.joint_qd, self._episode_length, self.reset_mask, self.reset_clip, self.reset_time],
+            device=self.wp_device,
+        )
+        wp.launch(resets.advance_counter, dim=1, inputs=[self.reset_counter], device=self.wp_device)
+        s.refresh_reset_worlds(self.reset_mask)
+        self._refresh_observations()
 
     def get_observations(self) -> TensorDict:
         return TensorDict({"policy": self.obs_t}, batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        """Advance all worlds one control step; reset the finished ones. actions: (num_envs, num_actions)."""
+        """Advance all worlds one control step; finished worlds come back reset. actions: (num_envs, num_actions)."""
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
         self.actions_t.copy_(actions)
@@ -183,12 +229,9 @@ class HumanoidEnv(VecEnv):
         dones = self.terminated_t | self.truncated_t
         extras = {
             "time_outs": self.truncated_t.clone(),
-            "observations_before_reset": self.obs_t.clone(),
+            "observations_before_reset": self.obs_before_reset_t.clone(),
             "log": {"/fall_rate": (self.terminated_t & ~self.diverged_t).float().mean()},
         }
-        done_ids = dones.nonzero(as_tuple=False).flatten()
-        if done_ids.numel():
-            self.reset(done_ids)
         rewards = torch.zeros(self.num_envs, device=self.device)
         return self.get_observations(), rewards, dones, extras
 
@@ -198,17 +241,15 @@ class HumanoidEnv(VecEnv):
 
     # ----------------------------------------------------------------------------- resets
     def reset(self, world_ids: torch.Tensor | None = None) -> TensorDict:
-        """Reset ``world_ids`` (all when None) from sampled reference frames or the rest pose."""
+        """Reset ``world_ids`` (all when None) the way finished worlds are: motion frames or the rest pose."""
+        self.force_reset_t.zero_()
         if world_ids is None:
-            world_ids = torch.arange(self.num_envs, device=self.device)
-        n = world_ids.numel()
-        if self.cfg.reset_mode == "reference":
-            ml = self.motion_lib
-            clips = ml.sample_clips(n)
-            state = ml.state_at(clips, ml.sample_times(clips), with_bodies=False)
+            self.force_reset_t.fill_(True)
         else:
-            state = self.rest_state(n)
-        return self.reset_to(world_ids, state)
+            self.force_reset_t[world_ids.to(self.device)] = True
+        self._reset_finished(use_done_flags=False)
+        self.force_reset_t.zero_()
+        return self.get_observations()
 
     def rest_state(self, n: int) -> SimpleNamespace:
         """n copies of the rest pose: upright at ``default_root_height``, all joint angles and velocities zero."""

@@ -54,6 +54,16 @@ class TestReferenceStateInit:
         np.testing.assert_allclose(env.obs_t.numpy(), _motion_obs(env, st), atol=2e-3)
 
 
+    def test_device_side_reset_samples_the_motion_lib_state(self, env, motion_lib):
+        env.reset()
+        clips, times = env.reset_clip_t.long(), env.reset_time_t
+        assert (clips >= 0).all()
+        st = motion_lib.state_at(clips, times)
+        np.testing.assert_allclose(env.body_pos_t.numpy(), st.body_pos.numpy(), atol=1e-3)
+        np.testing.assert_allclose(wp.to_torch(env.dof_pos).numpy(), st.dof_pos.numpy(), atol=1e-4)
+        np.testing.assert_allclose(wp.to_torch(env.root_lin_vel).numpy(), st.root_lin_vel.numpy(), atol=1e-4)
+
+
 class TestStepping:
     def test_random_actions_stay_finite_and_shaped(self, env):
         env.reset()
