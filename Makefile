@@ -6,7 +6,7 @@ export PYTHONUNBUFFERED := 1
 .PHONY: install assets test bench-sim view-motion train-llc train-text help
 
 help:
-	@echo "make install | assets | test | bench-sim | view-motion CLIP=name OUT=file.gif | train-llc | train-text TEXT=..."
+	@echo "make install | assets | test | bench-sim | view-motion CLIP=name [SIM=1] [OUT=file.gif] | train-llc | train-text TEXT=..."
 
 $(STAMP): setup.py
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
@@ -22,15 +22,17 @@ assets: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest tests -q
 
-# Control-steps/s of the env (our kernels in the loop) vs the bare solver, as JSON. GPU: N=1024,4096,16384.
-BENCH_ARGS ?=
+# Control-steps/s of the env (our kernels and reference-state resets in the loop) vs the bare
+# solver, as JSON. GPU: N = 1024, 4096, 16384 (CPU: 16). Committed runs: benchmarks/sim_*.json.
+BENCH_ARGS ?= --reference-reset
 bench-sim: $(STAMP)
 	$(PY) -m anyskill.cli bench-sim $(BENCH_ARGS)
 
+# A clip as a stick-figure GIF; SIM=1 adds the Newton humanoid tracking the clip's joint angles.
 CLIP ?= h_amp_humanoid_walk
-OUT ?= runs/motions/$(CLIP).gif
+OUT ?= runs/motions/$(CLIP)$(if $(SIM),_sim).gif
 view-motion: $(STAMP)
-	$(PY) -m anyskill.cli view-motion $(CLIP) --out $(OUT)
+	$(PY) -m anyskill.cli view-motion $(CLIP) --out $(OUT) $(if $(SIM),--sim)
 
 train-llc:
 	@echo "make train-llc: not implemented yet (issue: low-level controller)"; exit 2

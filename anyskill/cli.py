@@ -55,7 +55,7 @@ def _cmd_view_motion(args) -> None:
     body_pos = frames.body_pos
     title = args.clip
     if args.sim:
-        body_pos, title = _simulate_tracking(lib, frames), f"{args.clip}: reference (grey) vs PD tracking in Newton"
+        body_pos, title = _simulate_tracking(lib, frames), f"{args.clip}: clip (grey), Newton PD tracking"
         body_pos = torch.as_tensor(body_pos)
     out = render_stick_figure_gif(body_pos.cpu().numpy(), lib.parent_indices, args.out, fps=lib.fps, title=title)
     print(f"wrote {out}")
@@ -66,21 +66,24 @@ def _clip_file(name: str) -> str:
 
 
 def _simulate_tracking(lib, frames):
-    """Start one world at the clip's first frame and drive PD targets with the clip's joint angles."""
+    """Start one world at the clip's first frame and drive PD targets with the clip's joint angles.
+
+    Returns body positions (T, 2, B, 3): the reference and the simulated humanoid per frame.
+    """
+    from types import SimpleNamespace
+
     import numpy as np
     import torch
 
     from .envs import EnvConfig, HumanoidEnv
     from .sim import SimConfig
 
-    env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu"), reset_mode="default", episode_length=10**9), motion_lib=None)
-    first = lambda x: x[:1].to(env.device, torch.float32)  # noqa: E731
-    ids = torch.zeros(1, dtype=torch.long, device=env.device)
-    env.sim.set_joint_state(ids, first(frames.root_pos), first(frames.root_rot), first(frames.root_lin_vel),
-                            first(frames.root_ang_vel), first(frames.dof_pos), first(frames.dof_vel))
-    env._refresh_observations()
-    offset = torch.as_tensor(env.action_offset.numpy())
-    scale = torch.as_tensor(env.action_scale.numpy())
+    # no fall termination: show what open-loop tracking does, falls included
+    cfg = EnvConfig(sim=SimConfig(num_worlds=1, device="cpu"), reset_mode="default", episode_length=10**9, min_body_height={})
+    env = HumanoidEnv(cfg)
+    first = SimpleNamespace(**{k: getattr(frames, k)[:1] for k in ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")})
+    env.reset_to(torch.zeros(1, dtype=torch.long), first)
+    offset, scale = torch.as_tensor(env.action_offset.numpy()), torch.as_tensor(env.action_scale.numpy())
     sim_pos = []
     for t in range(frames.dof_pos.shape[0]):
         sim_pos.append(env.body_pos_t[0].clone())
