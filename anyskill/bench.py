@@ -129,3 +129,30 @@ def bench_sim(world_counts: list[int], *, blocks: int = 10, block_steps: int = 2
         "warp": wp.__version__,
         "results": results,
     }
+
+
+def bench_pd_stability(*, num_worlds: int = 4, steps: int = 90, zero_steps: int = 30, device: str | None = "cpu") -> dict:
+    """Explicit PD torques vs the solver's implicit PD drive at 120 Hz with the asset's gains.
+
+    Rest-pose start, ``zero_steps`` control steps of zero actions then random actions in [-1, 1];
+    reports the peak hinge speed [rad/s] and the worlds reset for divergence (non-finite state or
+    a root beyond 1 km; the speed cap is lifted so that only blow-ups count).
+    """
+    from .sim import PDMode
+
+    out = {"benchmark": "pd_stability", "device": resolve_device(device), "num_worlds": num_worlds, "steps": steps, "modes": {}}
+    for mode in (PDMode.EXPLICIT, PDMode.IMPLICIT):
+        cfg = EnvConfig(sim=SimConfig(num_worlds=num_worlds, device=device, pd_mode=mode), reset_mode="default", max_joint_speed=1e30)
+        env = HumanoidEnv(cfg)
+        gen = torch.Generator(device=env.device).manual_seed(0)
+        peak = 0.0
+        for i in range(steps):
+            a = torch.zeros(num_worlds, env.num_actions, device=env.device)
+            if i >= zero_steps:
+                a.uniform_(-1.0, 1.0, generator=gen)
+            env.step(a)
+            qd = wp.to_torch(env.dof_vel)
+            finite = torch.isfinite(qd).all()
+            peak = max(peak, float(qd.abs().max()) if finite else float("inf"))
+        out["modes"][mode.value] = {"peak_hinge_speed": peak, "divergence_resets": env.divergence_total()}
+    return out

@@ -38,6 +38,15 @@ def _cmd_bench_sim(args) -> None:
         _write_json_atomic(result, args.out)
 
 
+def _cmd_bench_pd(args) -> None:
+    from .bench import bench_pd_stability
+
+    result = bench_pd_stability(num_worlds=args.worlds, steps=args.steps, device=args.device)
+    print(json.dumps(result, indent=2))
+    if args.out:
+        _write_json_atomic(result, args.out)
+
+
 def _has_cuda(device: str | None) -> bool:
     import warp as wp
 
@@ -104,6 +113,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--reference-reset", action="store_true", help="reset from motion frames instead of the rest pose")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_bench_sim)
+
+    p = sub.add_parser("bench-pd", help="explicit PD torques vs the implicit PD drive: peak speeds and divergences")
+    p.add_argument("--worlds", type=int, default=4)
+    p.add_argument("--steps", type=int, default=90)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default=None, help="also write the JSON here")
+    p.set_defaults(func=_cmd_bench_pd)
 
     p = sub.add_parser("view-motion", help="render a motion clip (and optionally its PD tracking in Newton) to a GIF")
     p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")
