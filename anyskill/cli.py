@@ -100,6 +100,23 @@ def _simulate_tracking(lib, frames):
     return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
 
 
+def _cmd_train_llc(args) -> None:
+    from .learning import train_llc
+    from .motion import MotionLib
+    from .sim import resolve_device
+    from .tasks.llc_calm import make_config
+
+    device = resolve_device(args.device)
+    num_envs = args.num_envs or (4096 if device.startswith("cuda") else 16)
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed)
+    if args.save_interval:
+        train_cfg["save_interval"] = args.save_interval
+    motion_lib = MotionLib(device=device)
+    run_dir = Path(args.run_dir)
+    runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib, resume=args.resume)
+    print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="anyskill", description="open-vocabulary physical skills for simulated humanoids")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -120,6 +137,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_bench_pd)
+
+    p = sub.add_parser("train-llc", help="train the CALM low-level controller (rsl-rl PPO + encoder + discriminator)")
+    p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
+    p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 4096 on GPU, 16 on CPU)")
+    p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--run-dir", default="runs/llc")
+    p.add_argument("--resume", action="store_true", help="continue from the newest model_*.pt in --run-dir")
+    p.add_argument("--save-interval", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_train_llc)
 
     p = sub.add_parser("view-motion", help="render a motion clip (and optionally its PD tracking in Newton) to a GIF")
     p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")

@@ -461,6 +461,10 @@ class MotionLib:
         return MotionState(root_pos, root_rot, lerp("root_lin_vel"), lerp("root_ang_vel"), dof_pos, lerp("dof_vel"),
                            body_pos, body_rot, local_rot)  # fmt: skip
 
+    def all_frames(self) -> MotionState:
+        """Every frame of every clip, clips back to back (rows ``clip_start[c] : clip_start[c] + num_frames[c]``)."""
+        return MotionState(**{k: self._frames[k] for k in MotionState.__dataclass_fields__})
+
     def frame_table(self) -> dict[str, Tensor]:
         """Flat per-clip and per-frame tensors for sampling on the device (``kernels.resets``).
 

@@ -1,0 +1,185 @@
+"""CALM on rsl-rl: PPO for pi(a | s, z) plus a motion encoder and a conditional discriminator.
+
+``CALM`` is a ``rsl_rl.algorithms.PPO`` subclass, chosen with ``{"class_name":
+"anyskill.learning.calm:CALM"}`` in the runner config; it needs a ``LatentEnv``. On
+construction it builds E and D from the env's feature layout and the reference motions, and
+attaches to the env the style reward -log(1 - D(window | z)) and the latent sampler (E of
+random motion windows). During the rollout it keeps a sample of the policy's discriminator
+windows; after each PPO update it trains D (ternary loss + gradient penalty on real inputs)
+and E (alignment + uniformity; D sees E's latents through a stop-gradient), on minibatches of
+policy windows and fresh motion windows. E, D and their optimiser are saved in the rsl-rl
+checkpoint.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.algorithms import PPO
+
+from . import calm_losses as L
+from .motion_features import MotionFeatures
+from .networks import ConditionalDiscriminator, FeatureNormalizer, MotionEncoder
+
+__all__ = ["CALM"]
+
+
+class CALM(PPO):
+    """PPO + CALM's encoder/discriminator. Extra config keys are the keyword arguments below."""
+
+    def __init__(self, actor, critic, storage, *, latent_dim: int = 64, encoder_window: int = 30,
+                 encoder_hidden_dims=(1024, 1024, 512), discriminator_hidden_dims=(1024, 1024, 512),
+                 discriminator_learning_rate: float = 1e-4, gradient_penalty_weight: float = 5.0,
+                 alignment_weight: float = 0.1, uniformity_weight: float = 0.05, discriminator_batch_size: int = 4096,
+                 discriminator_updates: int = 8, policy_window_buffer: int = 65536, style_reward_scale: float = 1.0,
+                 **ppo_kwargs):
+        super().__init__(actor, critic, storage, **ppo_kwargs)
+        self.calm_cfg = dict(latent_dim=latent_dim, encoder_window=encoder_window, encoder_hidden_dims=tuple(encoder_hidden_dims),
+                             discriminator_hidden_dims=tuple(discriminator_hidden_dims))
+        self.discriminator_learning_rate = discriminator_learning_rate
+        self.gradient_penalty_weight = gradient_penalty_weight
+        self.alignment_weight = alignment_weight
+        self.uniformity_weight = uniformity_weight
+        self.discriminator_batch_size = discriminator_batch_size
+        self.discriminator_updates = discriminator_updates
+        self.policy_window_buffer = policy_window_buffer
+        self.style_reward_scale = style_reward_scale
+        self.progress = None  # an optional tqdm bar, advanced once per update
+        self.encoder = self.discriminator = self.calm_optimizer = self.motion = None
+
+    # ----------------------------------------------------------------------------- construction
+    @staticmethod
+    def construct_algorithm(obs: TensorDict, env, cfg: dict, device: str) -> CALM:
+        alg = PPO.construct_algorithm(obs, env, cfg, device)
+        if not isinstance(alg, CALM):
+            raise TypeError(f"algorithm class_name must name CALM, got {type(alg).__name__}")
+        alg.attach(env)
+        return alg
+
+    def attach(self, latent_env) -> None:
+        """Build E and D for ``latent_env`` (a LatentEnv over a HumanoidEnv with a MotionLib) and hook them in."""
+        base = latent_env.env
+        if base.motion_lib is None:
+            raise ValueError("CALM needs reference motions: build the HumanoidEnv with a MotionLib")
+        c = self.calm_cfg
+        if latent_env.latent_dim != c["latent_dim"]:
+            raise ValueError(f"LatentEnv latent_dim {latent_env.latent_dim} != CALM latent_dim {c['latent_dim']}")
+        self.motion = MotionFeatures(base.motion_lib, base, device=self.device)
+        norm = FeatureNormalizer(self.motion.mean, self.motion.std)
+        self.disc_window = latent_env.disc_window
+        self.encoder = MotionEncoder(norm, c["encoder_window"], c["latent_dim"], c["encoder_hidden_dims"]).to(self.device)
+        self.discriminator = ConditionalDiscriminator(norm, self.disc_window, c["latent_dim"], c["discriminator_hidden_dims"]).to(self.device)
+        params = list(self.encoder.net.parameters()) + list(self.discriminator.net.parameters())
+        self.calm_optimizer = torch.optim.Adam(params, lr=self.discriminator_learning_rate)
+        steps = self.storage.num_transitions_per_env
+        self._keep_per_step = max(1, min(latent_env.num_envs, self.policy_window_buffer // steps))
+        self._policy_windows = torch.zeros(steps * self._keep_per_step, self.disc_window, self.motion.num_features, device=self.device)
+        self._policy_latents = torch.zeros(steps * self._keep_per_step, c["latent_dim"], device=self.device)
+        self._policy_valid = torch.zeros(steps * self._keep_per_step, dtype=torch.bool, device=self.device)
+        self._buffer_step = 0
+        latent_env.reward_fn = self.style_reward
+        latent_env.latent_sampler = self.sample_latents
+        latent_env.reset()
+
+    # ----------------------------------------------------------------------------- hooks
+    @torch.no_grad()
+    def style_reward(self, windows: torch.Tensor, latents: torch.Tensor) -> torch.Tensor:
+        """(N,) scale * -log(1 - D(windows | latents))."""
+        return self.style_reward_scale * L.style_reward(self.discriminator(windows, latents))
+
+    @torch.no_grad()
+    def sample_latents(self, n: int) -> torch.Tensor:
+        """(n, latent_dim) E(random motion windows)."""
+        windows, _, _ = self.motion.sample_windows(n, self.encoder.window)
+        return self.encoder(windows)
+
+    def process_env_step(self, obs, rewards, dones, extras) -> None:
+        k = self._keep_per_step
+        rows = slice(self._buffer_step * k, (self._buffer_step + 1) * k)
+        pick = torch.randperm(rewards.shape[0], device=self.device)[:k]
+        self._policy_windows[rows] = extras["disc_windows"][pick].to(self.device)
+        self._policy_latents[rows] = extras["latents"][pick].to(self.device)
+        self._policy_valid[rows] = extras["disc_valid"][pick].to(self.device)
+        self._buffer_step += 1
+        super().process_env_step(obs, rewards, dones, extras)
+
+    # ----------------------------------------------------------------------------- training
+    def _real_batch(self, n: int):
+        """Motion windows for D (the last K frames of an encoder window) and their clips' latents."""
+        m, we, k = self.motion, self.encoder.window, self.disc_window
+        clips = m.sample_clips(n)
+        starts = m.sample_starts(clips, we)
+        enc_windows = m.windows(clips, starts, we)
+        disc_windows = m.windows(clips, starts + max(we - k, 0), k)
+        other = m.windows(clips, m.sample_starts(clips, we), we)  # a second window of the same clip
+        return enc_windows, other, disc_windows, clips
+
+    def calm_update(self) -> dict[str, float]:
+        """Train D and E for ``discriminator_updates`` minibatches; returns mean losses and accuracies."""
+        valid = self._policy_valid.nonzero(as_tuple=False).flatten()
+        if valid.numel() == 0:
+            valid = torch.arange(self._policy_valid.numel(), device=self.device)
+        totals: dict[str, float] = {}
+        for _ in range(self.discriminator_updates):
+            n = min(self.discriminator_batch_size, valid.numel())
+            idx = valid[torch.randint(valid.numel(), (n,), device=self.device)]
+            enc_a, enc_b, real, clips = self._real_batch(n)
+            z_a, z_b = self.encoder(enc_a), self.encoder(enc_b)
+            z_real = z_a.detach()
+            mismatch_z = torch.roll(z_real, 1, 0)
+            same = clips == torch.roll(clips, 1, 0)
+            real = real.requires_grad_(True)
+            logit_real = self.discriminator(real, z_real)
+            logit_policy = self.discriminator(self._policy_windows[idx], self._policy_latents[idx])
+            logit_mismatch = self.discriminator(real.detach()[~same], mismatch_z[~same])
+            disc_loss, acc = L.ternary_discriminator_loss(logit_real, logit_policy, logit_mismatch)
+            gp = L.gradient_penalty(logit_real, real)
+            align = L.alignment_loss(z_a, z_b)
+            uniform = L.uniformity_loss(z_a)
+            loss = disc_loss + self.gradient_penalty_weight * gp + self.alignment_weight * align + self.uniformity_weight * uniform
+            self.calm_optimizer.zero_grad()
+            loss.backward()
+            self.calm_optimizer.step()
+            stats = {"disc": disc_loss, "grad_penalty": gp, "align": align, "uniform": uniform, **acc}
+            for key, value in stats.items():
+                totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.discriminator_updates
+        return totals
+
+    def update(self) -> dict[str, float]:
+        loss_dict = super().update()
+        loss_dict.update(self.calm_update())
+        self._buffer_step = 0
+        if self.progress is not None:
+            self.progress.update(1)
+        return loss_dict
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def train_mode(self) -> None:
+        super().train_mode()
+        if self.encoder is not None:
+            self.encoder.train()
+            self.discriminator.train()
+
+    def eval_mode(self) -> None:
+        super().eval_mode()
+        if self.encoder is not None:
+            self.encoder.eval()
+            self.discriminator.eval()
+
+    def save(self) -> dict:
+        saved = super().save()
+        saved["encoder_state_dict"] = self.encoder.state_dict()
+        saved["discriminator_state_dict"] = self.discriminator.state_dict()
+        saved["calm_optimizer_state_dict"] = self.calm_optimizer.state_dict()
+        saved["calm_cfg"] = dict(self.calm_cfg, disc_window=self.disc_window)
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("calm", True):
+            self.encoder.load_state_dict(loaded_dict["encoder_state_dict"], strict=strict)
+            self.discriminator.load_state_dict(loaded_dict["discriminator_state_dict"], strict=strict)
+            if load_cfg is None or load_cfg.get("optimizer"):
+                self.calm_optimizer.load_state_dict(loaded_dict["calm_optimizer_state_dict"])
+        return load_iteration

@@ -1,0 +1,55 @@
+"""CALM's losses and style reward, as pure functions of logits and latents.
+
+- ternary discriminator loss: real clip windows with their own latent are real (1); policy
+  windows with the latent the policy was given, and real windows with the latent of a
+  *different* clip, are fake (0);
+- gradient penalty on the real inputs only;
+- encoder alignment (two windows of one clip map close) and uniformity (latents spread over
+  the sphere), as in Wang & Isola (2020);
+- style reward -log(1 - D) = softplus(logit), computed stably from the logit.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = ["ternary_discriminator_loss", "gradient_penalty", "alignment_loss", "uniformity_loss", "style_reward"]
+
+
+def ternary_discriminator_loss(logit_real: Tensor, logit_policy: Tensor, logit_mismatch: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+    """BCE with real -> 1, policy and mismatched -> 0; the two fake terms weigh half each. Returns (loss, accuracies)."""
+    real = F.binary_cross_entropy_with_logits(logit_real, torch.ones_like(logit_real))
+    policy = F.binary_cross_entropy_with_logits(logit_policy, torch.zeros_like(logit_policy))
+    mismatch = F.binary_cross_entropy_with_logits(logit_mismatch, torch.zeros_like(logit_mismatch))
+    loss = real + 0.5 * (policy + mismatch)
+    with torch.no_grad():
+        acc = {
+            "acc_real": (logit_real > 0).float().mean(),
+            "acc_policy": (logit_policy < 0).float().mean(),
+            "acc_mismatch": (logit_mismatch < 0).float().mean(),
+        }
+    return loss, acc
+
+
+def gradient_penalty(logit_real: Tensor, real_inputs: Tensor) -> Tensor:
+    """mean ||d logit / d input||^2 over the real samples; ``real_inputs`` must require grad."""
+    (grad,) = torch.autograd.grad(logit_real.sum(), real_inputs, create_graph=True)
+    return grad.flatten(1).pow(2).sum(-1).mean()
+
+
+def alignment_loss(z_a: Tensor, z_b: Tensor) -> Tensor:
+    """mean ||z_a - z_b||^2 for latents of two windows of the same clip (B, D)."""
+    return (z_a - z_b).pow(2).sum(-1).mean()
+
+
+def uniformity_loss(z: Tensor, t: float = 2.0) -> Tensor:
+    """log mean_{i != j} exp(-t ||z_i - z_j||^2) over a batch of unit latents (B, D)."""
+    sq = torch.pdist(z, p=2).pow(2)
+    return torch.log(torch.exp(-t * sq).mean() + 1e-12)
+
+
+def style_reward(logit: Tensor) -> Tensor:
+    """-log(1 - sigmoid(logit)) without the overflow of 1 - D near 1."""
+    return F.softplus(logit)

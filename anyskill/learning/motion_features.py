@@ -1,0 +1,65 @@
+"""Per-frame features of the reference motions, and windows of them for the encoder and discriminator.
+
+The features are the env's observation rows (``kernels.observations``) computed once for
+every frame of every clip, so the discriminator compares motion data and simulation through
+one code path. Windows are runs of consecutive frames (30 fps, the control rate) inside one
+clip, sampled by the motion library's clip weights.
+"""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+from torch import Tensor
+
+from ..kernels import observations as obs_kernels
+
+__all__ = ["MotionFeatures"]
+
+
+class MotionFeatures:
+    """Feature table (num_frames_total, num_features) of a ``MotionLib``, laid out like ``HumanoidEnv`` observations."""
+
+    def __init__(self, motion_lib, env, device: str | torch.device | None = None):
+        device = torch.device(device or env.device)
+        frames = motion_lib.all_frames()
+        table = motion_lib.frame_table()
+        n = frames.root_pos.shape[0]
+        f = lambda x, dtype=wp.float32: wp.from_torch(x.to(device, torch.float32).contiguous(), dtype=dtype)  # noqa: E731
+        out = torch.zeros(n, env.num_obs, device=device)
+        obs_kernels.launch_humanoid_observations(
+            f(frames.root_pos, wp.vec3), f(frames.root_rot, wp.quat), f(frames.root_lin_vel, wp.vec3),
+            f(frames.root_ang_vel, wp.vec3), f(frames.dof_pos), f(frames.dof_vel), f(frames.body_pos, wp.vec3),
+            env.joint_dof_start, env.joint_dof_count, env.key_body_index, wp.from_torch(out),
+        )
+        self.device = device
+        self.features = out
+        self.num_features = env.num_obs
+        self.clip_start = table["clip_start"].to(device).long()
+        self.clip_num_frames = table["clip_num_frames"].to(device).long()
+        self.clip_weights = motion_lib.weights.to(device)
+        self.num_clips = len(self.clip_weights)
+        self.mean = out.mean(0)
+        self.std = out.std(0).clamp_min(1e-2)
+
+    def sample_clips(self, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """(n,) clip ids drawn by the library's sampling weights."""
+        return torch.multinomial(self.clip_weights, n, replacement=True, generator=generator)
+
+    def sample_starts(self, clip_ids: Tensor, length: int, generator: torch.Generator | None = None) -> Tensor:
+        """(n,) first frames of windows of ``length`` frames, uniform within each clip (clamped for short clips)."""
+        span = (self.clip_num_frames[clip_ids] - length + 1).clamp_min(1)
+        u = torch.rand(clip_ids.shape[0], device=self.device, generator=generator)
+        return (u * span).long().clamp_max(span - 1)
+
+    def windows(self, clip_ids: Tensor, starts: Tensor, length: int) -> Tensor:
+        """(n, length, num_features) consecutive frames from ``starts``; frames past a clip's end repeat its last."""
+        offs = torch.arange(length, device=self.device)
+        frame = (starts[:, None] + offs[None, :]).minimum(self.clip_num_frames[clip_ids][:, None] - 1)
+        return self.features[self.clip_start[clip_ids][:, None] + frame]
+
+    def sample_windows(self, n: int, length: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """(windows (n, length, F), clip_ids (n,), starts (n,)) drawn by clip weight, uniform in time."""
+        clips = self.sample_clips(n, generator)
+        starts = self.sample_starts(clips, length, generator)
+        return self.windows(clips, starts, length), clips, starts

@@ -1,0 +1,80 @@
+"""Training runs on rsl-rl's ``OnPolicyRunner``: atomic checkpoints, resume, a progress bar.
+
+``train_llc`` builds the humanoid env, the latent wrapper and the runner from plain configs
+(``tasks/llc_calm.py``), resumes from the newest checkpoint of the run folder when asked,
+and trains. Checkpoints are written to a temporary file and renamed, so a crash never leaves
+a truncated ``model_*.pt``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from rsl_rl.runners import OnPolicyRunner
+
+from ..paths import REPO_ROOT
+
+__all__ = ["AtomicRunner", "latest_checkpoint", "train_llc"]
+
+
+class AtomicRunner(OnPolicyRunner):
+    """OnPolicyRunner whose checkpoints appear whole or not at all."""
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        tmp = f"{path}.tmp"
+        super().save(tmp, infos)
+        os.replace(tmp, path)
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    """The ``model_<iteration>.pt`` with the highest iteration in ``run_dir`` (None if there is none)."""
+    found = [(int(m.group(1)), p) for p in Path(run_dir).glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))]
+    return max(found)[1] if found else None
+
+
+def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *, iterations: int, motion_lib,
+              resume: bool = False, progress: bool = True) -> AtomicRunner:
+    """Train (or resume) the CALM low-level controller in ``run_dir``; returns the runner."""
+    from tqdm import tqdm
+
+    from ..envs import HumanoidEnv, LatentEnv
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg)
+    runner = AtomicRunner(env, train_cfg, log_dir=str(run_dir), device=env.device)
+    runner.logger.git_status_repos = [str(REPO_ROOT / "anyskill")]  # record our code's state, not rsl-rl's
+    ckpt = latest_checkpoint(run_dir) if resume else None
+    if resume and ckpt is None:
+        raise FileNotFoundError(f"--resume: no model_*.pt in {run_dir}")
+    if ckpt is not None:
+        runner.load(str(ckpt), map_location=env.device)
+        runner.current_learning_iteration += 1
+        print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})")
+    config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg}
+    tmp = run_dir / "config.json.tmp"
+    tmp.write_text(json.dumps(config, indent=2, default=str))
+    os.replace(tmp, run_dir / "config.json")
+    bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not progress)
+    runner.alg.progress = bar
+    try:
+        runner.learn(iterations, init_at_random_ep_len=ckpt is None)
+    finally:
+        bar.close()
+    return runner
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, torch.Tensor):
+        return value.tolist()
+    return value.value if hasattr(value, "value") else value

@@ -1,0 +1,500 @@
+"""Batched ray casting of primitive shapes: one thread per pixel of every world, one launch.
+
+Three kernels, each with one launcher:
+
+- :func:`compute_camera_poses` (one thread per world): a look-at camera per world, aimed at a
+  body's origin from a fixed eye point (or one that follows the body horizontally), z up.
+  Camera frame convention (as Newton's ``SensorCamera``): the camera looks along its local -z,
+  local +x is image right and local +y image up.
+- :func:`compute_shape_poses` (one thread per world and shape): world poses of a per-world
+  shape template, ``body_q[w, shape_body[s]] * shape_transform[s]`` (static shapes, body -1,
+  keep their transform).
+- :func:`render_worlds` (one thread per world and pixel): a pinhole ray per sample through the
+  world's shapes (bounding-sphere rejection, then the analytic ray-primitive test in the
+  shape's frame), an analytic checkerboard ground plane at z = 0 and a sky gradient.
+  Lambertian + ambient shading under one directional light, an optional shadow ray against the
+  same primitives, optional supersampling, and a silhouette mode (1 where any shape is hit).
+
+Shape types and scales follow Newton (``newton.GeoType`` and ``Model.shape_scale``): sphere
+(radius), capsule (radius, half-height of the cylinder part, axis local z), ellipsoid (three
+semi-axes), cylinder (radius, half-height, axis z), box (three half-extents). Units: metres;
+colours are linear-light RGB in [0, 1] on input and display (gamma 2.2) RGB in [0, 1] on output.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+__all__ = [
+    "GEO_SPHERE",
+    "GEO_CAPSULE",
+    "GEO_ELLIPSOID",
+    "GEO_CYLINDER",
+    "GEO_BOX",
+    "RenderParams",
+    "intersect_sphere",
+    "intersect_capsule",
+    "intersect_ellipsoid",
+    "intersect_cylinder",
+    "intersect_box",
+    "intersect_shape",
+    "shape_normal",
+    "shape_bounding_radius",
+    "compute_camera_poses",
+    "compute_shape_poses",
+    "render_worlds",
+    "launch_camera_poses",
+    "launch_shape_poses",
+    "launch_render_worlds",
+]
+
+# Newton's GeoType values (newton/_src/geometry/types.py; a test checks they agree).
+GEO_SPHERE = wp.constant(3)
+GEO_CAPSULE = wp.constant(4)
+GEO_ELLIPSOID = wp.constant(5)
+GEO_CYLINDER = wp.constant(6)
+GEO_BOX = wp.constant(7)
+
+_NO_HIT = wp.constant(-1.0)
+_PARALLEL_EPS = wp.constant(1.0e-12)
+_SHADOW_BIAS = wp.constant(1.0e-3)  # [m] shadow rays start this far off the surface
+
+
+@wp.struct
+class RenderParams:
+    """Camera intrinsics and shading constants shared by all worlds of one render."""
+
+    tan_half_fov: float  # tan(vertical field of view / 2)
+    supersample: int  # samples per pixel along each image axis (1: one ray through the pixel centre)
+    silhouette: int  # 1: white where any shape is hit, black elsewhere; no shading
+    shadows: int  # 1: cast a shadow ray per lit point
+    shape_count: int  # shapes of the template to draw (a prefix, e.g. only the humanoid's)
+    light_dir: wp.vec3  # unit vector towards the light (world)
+    light_color: wp.vec3  # directional light radiance (linear RGB)
+    ambient: wp.vec3  # ambient radiance (linear RGB)
+    sky_zenith: wp.vec3  # linear RGB straight up
+    sky_horizon: wp.vec3  # linear RGB at the horizon (also the fog colour)
+    ground_a: wp.vec3  # checkerboard albedo, tiles with even index sum
+    ground_b: wp.vec3  # checkerboard albedo, odd
+    checker_size: float  # [m] side of a ground tile; tiles are centred on the world origin's axes
+    fog_distance: float  # [m] ground fades to the horizon colour as 1 - exp(-distance / fog_distance)
+    specular: float  # Blinn-Phong highlight strength on shapes (0: none)
+
+
+# ----------------------------------------------------------------------------- ray-primitive tests
+# All in the shape's local frame, ray direction ``rd`` of unit length; each returns the ray
+# parameter [m] of the first entry into the solid, or -1 when the ray misses it or starts inside.
+
+
+@wp.func
+def intersect_sphere(ro: wp.vec3, rd: wp.vec3, radius: float) -> float:
+    """Entry distance of a ray into a sphere of ``radius`` centred at the origin (-1: none)."""
+    b = wp.dot(ro, rd)
+    c = wp.dot(ro, ro) - radius * radius
+    disc = b * b - c
+    if c <= 0.0 or disc < 0.0:
+        return _NO_HIT
+    t = -b - wp.sqrt(disc)
+    if t > 0.0:
+        return t
+    return _NO_HIT
+
+
+@wp.func
+def intersect_capsule(ro: wp.vec3, rd: wp.vec3, radius: float, half_height: float) -> float:
+    """Entry distance into a capsule along local z: segment z in [-half_height, half_height], ``radius``."""
+    a = rd[0] * rd[0] + rd[1] * rd[1]
+    if a > _PARALLEL_EPS:
+        b = ro[0] * rd[0] + ro[1] * rd[1]
+        c = ro[0] * ro[0] + ro[1] * ro[1] - radius * radius
+        disc = b * b - a * c
+        if disc < 0.0:
+            return _NO_HIT  # misses the infinite cylinder, which contains the capsule
+        t = (-b - wp.sqrt(disc)) / a
+        z = ro[2] + t * rd[2]
+        if t > 0.0 and wp.abs(z) <= half_height:
+            return t  # the caps lie inside the infinite cylinder: nothing is hit earlier
+    # otherwise the first hit, if any, is on one of the end spheres
+    t0 = intersect_sphere(ro - wp.vec3(0.0, 0.0, half_height), rd, radius)
+    t1 = intersect_sphere(ro + wp.vec3(0.0, 0.0, half_height), rd, radius)
+    if t0 < 0.0:
+        return t1
+    if t1 < 0.0:
+        return t0
+    return wp.min(t0, t1)
+
+
+@wp.func
+def intersect_ellipsoid(ro: wp.vec3, rd: wp.vec3, semi_axes: wp.vec3) -> float:
+    """Entry distance into an axis-aligned ellipsoid with the given ``semi_axes`` (-1: none)."""
+    o = wp.cw_div(ro, semi_axes)
+    d = wp.cw_div(rd, semi_axes)
+    a = wp.dot(d, d)
+    b = wp.dot(o, d)
+    c = wp.dot(o, o) - 1.0
+    disc = b * b - a * c
+    if c <= 0.0 or disc < 0.0:
+        return _NO_HIT
+    t = (-b - wp.sqrt(disc)) / a
+    if t > 0.0:
+        return t
+    return _NO_HIT
+
+
+@wp.func
+def intersect_cylinder(ro: wp.vec3, rd: wp.vec3, radius: float, half_height: float) -> float:
+    """Entry distance into a closed cylinder along local z, z in [-half_height, half_height] (-1: none)."""
+    r2 = radius * radius
+    rho2 = ro[0] * ro[0] + ro[1] * ro[1]
+    if rho2 < r2 and wp.abs(ro[2]) < half_height:
+        return _NO_HIT
+    best = float(1.0e30)
+    a = rd[0] * rd[0] + rd[1] * rd[1]
+    if a > _PARALLEL_EPS:
+        b = ro[0] * rd[0] + ro[1] * rd[1]
+        disc = b * b - a * (rho2 - r2)
+        if disc >= 0.0:
+            t = (-b - wp.sqrt(disc)) / a
+            if t > 0.0 and wp.abs(ro[2] + t * rd[2]) <= half_height:
+                best = t
+    if wp.abs(rd[2]) > _PARALLEL_EPS:
+        for k in range(2):
+            zc = half_height * (2.0 * float(k) - 1.0)
+            t = (zc - ro[2]) / rd[2]
+            px = ro[0] + t * rd[0]
+            py = ro[1] + t * rd[1]
+            if t > 0.0 and px * px + py * py <= r2 and t < best:
+                best = t
+    if best < 1.0e30:
+        return best
+    return _NO_HIT
+
+
+@wp.func
+def intersect_box(ro: wp.vec3, rd: wp.vec3, half_extents: wp.vec3) -> float:
+    """Entry distance into an axis-aligned box with ``half_extents`` centred at the origin (slab test)."""
+    t_near = float(-1.0e30)
+    t_far = float(1.0e30)
+    for i in range(3):
+        if wp.abs(rd[i]) < _PARALLEL_EPS:
+            if wp.abs(ro[i]) > half_extents[i]:
+                return _NO_HIT
+        else:
+            inv = 1.0 / rd[i]
+            t1 = (-half_extents[i] - ro[i]) * inv
+            t2 = (half_extents[i] - ro[i]) * inv
+            t_near = wp.max(t_near, wp.min(t1, t2))
+            t_far = wp.min(t_far, wp.max(t1, t2))
+    if t_near <= t_far and t_near > 0.0:
+        return t_near
+    return _NO_HIT
+
+
+@wp.func
+def intersect_shape(shape_type: int, ro: wp.vec3, rd: wp.vec3, scale: wp.vec3) -> float:
+    """Entry distance into a shape of Newton type ``shape_type`` and ``scale`` (local frame; -1: none or unsupported)."""
+    if shape_type == GEO_SPHERE:
+        return intersect_sphere(ro, rd, scale[0])
+    if shape_type == GEO_CAPSULE:
+        return intersect_capsule(ro, rd, scale[0], scale[1])
+    if shape_type == GEO_BOX:
+        return intersect_box(ro, rd, scale)
+    if shape_type == GEO_ELLIPSOID:
+        return intersect_ellipsoid(ro, rd, scale)
+    if shape_type == GEO_CYLINDER:
+        return intersect_cylinder(ro, rd, scale[0], scale[1])
+    return _NO_HIT
+
+
+@wp.func
+def shape_normal(shape_type: int, p: wp.vec3, scale: wp.vec3) -> wp.vec3:
+    """Outward unit normal at surface point ``p`` of a shape (local frame)."""
+    n = p
+    if shape_type == GEO_CAPSULE:
+        n = p - wp.vec3(0.0, 0.0, wp.clamp(p[2], -scale[1], scale[1]))
+    elif shape_type == GEO_ELLIPSOID:
+        n = wp.cw_div(p, wp.cw_mul(scale, scale))
+    elif shape_type == GEO_CYLINDER:
+        rho = wp.sqrt(p[0] * p[0] + p[1] * p[1])
+        if wp.abs(wp.abs(p[2]) - scale[1]) < wp.abs(rho - scale[0]):
+            n = wp.vec3(0.0, 0.0, wp.sign(p[2]))
+        else:
+            n = wp.vec3(p[0], p[1], 0.0)
+    elif shape_type == GEO_BOX:
+        q = wp.cw_div(p, scale)
+        k = int(0)
+        if wp.abs(q[1]) > wp.abs(q[k]):
+            k = 1
+        if wp.abs(q[2]) > wp.abs(q[k]):
+            k = 2
+        n = wp.vec3(0.0)
+        n[k] = wp.sign(q[k])
+    return wp.normalize(n)
+
+
+@wp.func
+def shape_bounding_radius(shape_type: int, scale: wp.vec3) -> float:
+    """Radius [m] of a sphere about the shape's origin that contains it (0 for unsupported types)."""
+    if shape_type == GEO_SPHERE:
+        return scale[0]
+    if shape_type == GEO_CAPSULE:
+        return scale[0] + scale[1]
+    if shape_type == GEO_BOX:
+        return wp.length(scale)
+    if shape_type == GEO_ELLIPSOID:
+        return wp.max(scale[0], wp.max(scale[1], scale[2]))
+    if shape_type == GEO_CYLINDER:
+        return wp.sqrt(scale[0] * scale[0] + scale[1] * scale[1])
+    return 0.0
+
+
+# ----------------------------------------------------------------------------- scene queries
+@wp.func
+def _trace_shapes(
+    w: int,
+    ro: wp.vec3,
+    rd: wp.vec3,
+    t_max: float,
+    shape_pose: wp.array2d[wp.transform],
+    shape_type: wp.array[wp.int32],
+    shape_scale: wp.array[wp.vec3],
+    shape_count: int,
+    any_hit: int,
+):
+    """Nearest shape hit by a world-frame ray before ``t_max``: (t, shape index or -1). ``any_hit``: stop at the first."""
+    best_t = t_max
+    best_s = int(-1)
+    for s in range(shape_count):
+        X = shape_pose[w, s]
+        typ = shape_type[s]
+        scale = shape_scale[s]
+        # bounding sphere about the shape origin: skip unless it is hit in front of the best so far
+        radius = shape_bounding_radius(typ, scale)
+        oc = ro - wp.transform_get_translation(X)
+        b = wp.dot(oc, rd)
+        c = wp.dot(oc, oc) - radius * radius
+        disc = b * b - c
+        if disc < 0.0 or (c > 0.0 and b > 0.0):
+            continue
+        if -b - wp.sqrt(disc) >= best_t:
+            continue
+        q = wp.transform_get_rotation(X)
+        t = intersect_shape(typ, wp.quat_rotate_inv(q, oc), wp.quat_rotate_inv(q, rd), scale)
+        if t > 0.0 and t < best_t:
+            best_t = t
+            best_s = s
+            if any_hit != 0:
+                break
+    return best_t, best_s
+
+
+@wp.func
+def _srgb_to_linear(c: wp.vec3) -> wp.vec3:
+    return wp.vec3(wp.pow(c[0], 2.2), wp.pow(c[1], 2.2), wp.pow(c[2], 2.2))
+
+
+@wp.func
+def _linear_to_display(c: wp.vec3) -> wp.vec3:
+    g = 1.0 / 2.2
+    return wp.vec3(
+        wp.pow(wp.clamp(c[0], 0.0, 1.0), g), wp.pow(wp.clamp(c[1], 0.0, 1.0), g), wp.pow(wp.clamp(c[2], 0.0, 1.0), g)
+    )
+
+
+@wp.func
+def _shade_ray(
+    w: int,
+    ro: wp.vec3,
+    rd: wp.vec3,
+    shape_pose: wp.array2d[wp.transform],
+    shape_type: wp.array[wp.int32],
+    shape_scale: wp.array[wp.vec3],
+    shape_color: wp.array[wp.vec3],
+    params: RenderParams,
+):
+    """Linear RGB seen along a camera ray, and the index of the shape hit (-1: ground or sky)."""
+    t_ground = float(1.0e30)
+    if rd[2] < 0.0 and ro[2] > 0.0:
+        t_ground = -ro[2] / rd[2]
+    t, s = _trace_shapes(w, ro, rd, t_ground, shape_pose, shape_type, shape_scale, params.shape_count, 0)
+    L = params.light_dir
+    if params.silhouette != 0:
+        if s >= 0:
+            return wp.vec3(1.0), s
+        return wp.vec3(0.0), s
+    if s < 0 and t_ground >= 1.0e30:
+        h = wp.sqrt(wp.max(rd[2], 0.0))
+        return wp.lerp(params.sky_horizon, params.sky_zenith, h), s
+    p = ro + t * rd
+    n = wp.vec3(0.0, 0.0, 1.0)
+    albedo = wp.vec3(0.0)
+    if s >= 0:
+        q = wp.transform_get_rotation(shape_pose[w, s])
+        p_local = wp.quat_rotate_inv(q, p - wp.transform_get_translation(shape_pose[w, s]))
+        n = wp.quat_rotate(q, shape_normal(shape_type[s], p_local, shape_scale[s]))
+        albedo = _srgb_to_linear(shape_color[s])
+    else:
+        u = wp.floor(p[0] / params.checker_size + 0.5)
+        v = wp.floor(p[1] / params.checker_size + 0.5)
+        if int(u + v) % 2 == 0:
+            albedo = _srgb_to_linear(params.ground_a)
+        else:
+            albedo = _srgb_to_linear(params.ground_b)
+    n_dot_l = wp.dot(n, L)
+    lit = float(0.0)
+    if n_dot_l > 0.0:
+        lit = 1.0
+        if params.shadows != 0:
+            t_block, s_block = _trace_shapes(
+                w, p + n * _SHADOW_BIAS, L, 1.0e30, shape_pose, shape_type, shape_scale, params.shape_count, 1
+            )
+            if s_block >= 0:
+                lit = 0.0
+    # hemisphere ambient: surfaces facing down see the ground, facing up the sky
+    sky_weight = 0.65 + 0.35 * n[2]
+    color = wp.cw_mul(albedo, params.ambient * sky_weight + params.light_color * (lit * wp.max(n_dot_l, 0.0)))
+    if s >= 0 and lit > 0.0 and params.specular > 0.0:
+        hv = wp.normalize(L - rd)
+        color = color + params.light_color * (params.specular * wp.pow(wp.max(wp.dot(n, hv), 0.0), 32.0))
+    if s < 0:
+        fog = 1.0 - wp.exp(-t / params.fog_distance)
+        color = wp.lerp(color, params.sky_horizon, fog)
+    return color, s
+
+
+# ----------------------------------------------------------------------------- kernels
+@wp.kernel
+def compute_camera_poses(
+    body_q: wp.array2d[wp.transform],
+    target_body: int,
+    eye_offset: wp.vec3,
+    follow: int,
+    camera_pose: wp.array[wp.transform],
+):
+    """Look-at camera of world w: eye at ``eye_offset`` [m] (world origin at 0; with ``follow``, shifted by
+    the target's x, y), aimed at the origin of body ``target_body`` (per-world index), z up.
+
+    The camera's local -z is the view direction, +x image right, +y image up.
+    """
+    w = wp.tid()
+    target = wp.transform_get_translation(body_q[w, target_body])
+    eye = eye_offset
+    if follow != 0:
+        eye = eye_offset + wp.vec3(target[0], target[1], 0.0)
+    fwd = target - eye
+    if wp.length(fwd) < 1.0e-6:
+        fwd = wp.vec3(-1.0, 0.0, 0.0)
+    fwd = wp.normalize(fwd)
+    right = wp.cross(fwd, wp.vec3(0.0, 0.0, 1.0))
+    if wp.length(right) < 1.0e-6:  # looking straight up or down: keep world y as image right
+        right = wp.vec3(0.0, 1.0, 0.0)
+    right = wp.normalize(right)
+    up = wp.cross(right, fwd)
+    R = wp.matrix_from_cols(right, up, -fwd)
+    camera_pose[w] = wp.transform(eye, wp.normalize(wp.quat_from_matrix(R)))
+
+
+@wp.kernel
+def compute_shape_poses(
+    body_q: wp.array2d[wp.transform],
+    shape_body: wp.array[wp.int32],
+    shape_transform: wp.array[wp.transform],
+    shape_pose: wp.array2d[wp.transform],
+):
+    """World pose of template shape s in world w: its body's pose times its body-local transform."""
+    w, s = wp.tid()
+    b = shape_body[s]
+    if b >= 0:
+        shape_pose[w, s] = wp.transform_multiply(body_q[w, b], shape_transform[s])
+    else:
+        shape_pose[w, s] = shape_transform[s]
+
+
+@wp.kernel
+def render_worlds(
+    camera_pose: wp.array[wp.transform],
+    shape_pose: wp.array2d[wp.transform],
+    shape_type: wp.array[wp.int32],
+    shape_scale: wp.array[wp.vec3],
+    shape_color: wp.array[wp.vec3],
+    params: RenderParams,
+    image: wp.array3d[wp.vec3],
+    hit_shape: wp.array3d[wp.int32],
+):
+    """Pixel (row i, column j) of world w: display RGB in [0, 1] and the shape hit by its centre-most sample."""
+    w, i, j = wp.tid()
+    height = image.shape[1]
+    width = image.shape[2]
+    X = camera_pose[w]
+    ro = wp.transform_get_translation(X)
+    q = wp.transform_get_rotation(X)
+    ss = params.supersample
+    inv_ss = 1.0 / float(ss)
+    tan_y = params.tan_half_fov
+    tan_x = tan_y * float(width) / float(height)
+    acc = wp.vec3(0.0)
+    centre = ss / 2
+    for si in range(ss):
+        for sj in range(ss):
+            x = (2.0 * (float(j) + (float(sj) + 0.5) * inv_ss) / float(width) - 1.0) * tan_x
+            y = (1.0 - 2.0 * (float(i) + (float(si) + 0.5) * inv_ss) / float(height)) * tan_y
+            rd = wp.normalize(wp.quat_rotate(q, wp.vec3(x, y, -1.0)))
+            color, s = _shade_ray(w, ro, rd, shape_pose, shape_type, shape_scale, shape_color, params)
+            acc = acc + color
+            if si == centre and sj == centre:
+                hit_shape[w, i, j] = s
+    acc = acc * (inv_ss * inv_ss)
+    if params.silhouette != 0:
+        image[w, i, j] = acc
+    else:
+        image[w, i, j] = _linear_to_display(acc)
+
+
+# ----------------------------------------------------------------------------- launchers
+def launch_camera_poses(body_q, target_body: int, eye_offset, camera_pose, *, follow: bool = False, device=None) -> None:
+    """Aim one camera per world at body ``target_body`` of ``body_q`` (num_worlds, bodies) transforms.
+
+    Inputs: ``eye_offset`` (3,) [m] eye position relative to the world origin (x, y relative to the
+    target with ``follow``). Output: ``camera_pose`` (num_worlds,) transforms, camera looks along -z.
+    """
+    wp.launch(
+        compute_camera_poses,
+        dim=body_q.shape[0],
+        inputs=[body_q, int(target_body), wp.vec3(*[float(v) for v in eye_offset]), int(bool(follow))],
+        outputs=[camera_pose],
+        device=device or body_q.device,
+    )
+
+
+def launch_shape_poses(body_q, shape_body, shape_transform, shape_pose, *, device=None) -> None:
+    """World poses ``shape_pose`` (num_worlds, shapes) of a shape template.
+
+    Inputs: ``body_q`` (num_worlds, bodies) transforms, ``shape_body`` (shapes,) int32 per-world body
+    index (-1: static), ``shape_transform`` (shapes,) body-local (static: world) transforms.
+    """
+    wp.launch(
+        compute_shape_poses,
+        dim=shape_pose.shape,
+        inputs=[body_q, shape_body, shape_transform],
+        outputs=[shape_pose],
+        device=device or body_q.device,
+    )
+
+
+def launch_render_worlds(
+    camera_pose, shape_pose, shape_type, shape_scale, shape_color, params: RenderParams, image, hit_shape, *, device=None
+) -> None:
+    """Render every world in one launch of dim (num_worlds, height, width).
+
+    Inputs: ``camera_pose`` (num_worlds,) transforms, ``shape_pose`` (num_worlds, shapes) transforms,
+    ``shape_type`` (shapes,) int32 Newton GeoType, ``shape_scale`` (shapes,) vec3 Newton scale [m],
+    ``shape_color`` (shapes,) vec3 sRGB albedo, ``params``. Outputs: ``image`` (num_worlds, height,
+    width) vec3 display RGB in [0, 1], ``hit_shape`` (num_worlds, height, width) int32 shape index or -1.
+    """
+    wp.launch(
+        render_worlds,
+        dim=image.shape,
+        inputs=[camera_pose, shape_pose, shape_type, shape_scale, shape_color, params],
+        outputs=[image, hit_shape],
+        device=device or image.device,
+    )

@@ -1,0 +1,72 @@
+"""The low-level controller task: CALM on all clips, reference-state init, 300-step episodes.
+
+``make_config`` returns the env config and the rsl-rl runner config (a plain nested dict)
+that ``anyskill train-llc`` uses. Hyper-parameters start from CALM's table (gamma 0.99,
+GAE 0.95, clip 0.2, lr 2e-5, fixed action std exp(-2.9)); changes for our scale are noted.
+"""
+
+from __future__ import annotations
+
+import math
+
+from anyskill.envs import EnvConfig
+from anyskill.sim import SimConfig
+
+__all__ = ["make_config"]
+
+
+def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 0) -> tuple[EnvConfig, dict, dict]:
+    """(env_cfg, latent_cfg, train_cfg) for ``num_envs`` worlds."""
+    env_cfg = EnvConfig(
+        sim=SimConfig(num_worlds=num_envs, device=device),
+        episode_length=300,
+        reset_mode="reference",
+        reference_init_prob=1.0,
+        # falls: the head, torso or pelvis near the ground (crawling clips keep them above 0.15-0.25 m)
+        min_body_height={"head": 0.15, "torso": 0.15, "pelvis": 0.1},
+        seed=seed,
+    )
+    latent_cfg = {"latent_dim": 64, "disc_window": 10, "latent_steps_min": 30, "latent_steps_max": 150, "seed": seed}
+    hidden = [1024, 1024, 512]
+    train_cfg = {
+        "num_steps_per_env": 32,
+        "save_interval": 50,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "logger": "tensorboard",
+        "check_for_nan": True,
+        "algorithm": {
+            "class_name": "anyskill.learning.calm:CALM",
+            "num_learning_epochs": 5,
+            "num_mini_batches": 4,
+            "clip_param": 0.2,
+            "gamma": 0.99,
+            "lam": 0.95,
+            "value_loss_coef": 1.0,
+            "entropy_coef": 0.0,
+            "learning_rate": 2e-5,
+            "max_grad_norm": 1.0,
+            "schedule": "fixed",
+            "desired_kl": 0.01,
+            "latent_dim": latent_cfg["latent_dim"],
+            "encoder_window": 30,
+            "encoder_hidden_dims": hidden,
+            "discriminator_hidden_dims": hidden,
+            "discriminator_learning_rate": 1e-4,
+            "gradient_penalty_weight": 5.0,
+            "alignment_weight": 0.1,
+            "uniformity_weight": 0.05,
+            "discriminator_batch_size": 4096,
+            "discriminator_updates": 8,
+            "policy_window_buffer": 65536,
+            "style_reward_scale": 1.0,
+        },
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": hidden,
+            "activation": "relu",
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": math.exp(-2.9), "learn_std": False},
+        },
+        "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True},
+    }
+    return env_cfg, latent_cfg, train_cfg

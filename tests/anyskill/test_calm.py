@@ -1,0 +1,135 @@
+"""CALM pieces on the CPU: losses against hand values, encoder/discriminator, pre-reset pairing, a tiny run."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from anyskill.envs import EnvConfig, HumanoidEnv, LatentEnv
+from anyskill.learning import calm_losses as L
+from anyskill.learning.networks import ConditionalDiscriminator, FeatureNormalizer, MotionEncoder
+from anyskill.motion import MotionLib
+from anyskill.sim import SimConfig
+
+
+@pytest.fixture(scope="module")
+def motion_lib():
+    return MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz", "h_t_Crawling.npz", "h_t_Mma_Kick.npz"])
+
+
+class TestLosses:
+    def test_style_reward_is_minus_log_one_minus_d(self):
+        logit = torch.tensor([-3.0, 0.0, 2.0, 40.0])
+        expected = -torch.log(1 - torch.sigmoid(logit[:3].double())).float()
+        torch.testing.assert_close(L.style_reward(logit)[:3], expected)
+        assert torch.isfinite(L.style_reward(logit)).all() and L.style_reward(logit)[3] == pytest.approx(40.0)
+
+    def test_gradient_penalty_of_a_linear_discriminator_is_the_weight_norm(self):
+        w = torch.tensor([1.0, -2.0, 3.0])
+        real = torch.randn(5, 3, requires_grad=True)
+        assert L.gradient_penalty(real @ w, real).item() == pytest.approx(14.0)
+
+    def test_gradient_penalty_only_sees_real_inputs(self):
+        d = torch.nn.Linear(3, 1)
+        real = torch.randn(4, 3, requires_grad=True)
+        fake = torch.randn(4, 3) * 100
+        gp = L.gradient_penalty(d(real).squeeze(-1), real)
+        d(fake)  # fake samples never enter the penalty's graph
+        assert gp.item() == pytest.approx(d.weight.pow(2).sum().item(), rel=1e-5)
+
+    def test_alignment_and_uniformity_hand_values(self):
+        a = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+        b = torch.tensor([[0.0, 1.0], [0.0, 1.0]])
+        assert L.alignment_loss(a, b).item() == pytest.approx(1.0)  # (2 + 0) / 2
+        # two orthogonal unit vectors: squared distance 2 -> log exp(-4) = -4
+        assert L.uniformity_loss(a).item() == pytest.approx(-4.0, abs=1e-5)
+
+    def test_ternary_loss_is_low_when_all_three_are_classified_right(self):
+        good, _ = L.ternary_discriminator_loss(torch.full((8,), 8.0), torch.full((8,), -8.0), torch.full((8,), -8.0))
+        bad, acc = L.ternary_discriminator_loss(torch.full((8,), -8.0), torch.full((8,), 8.0), torch.full((8,), 8.0))
+        assert good.item() < 1e-3 < 10.0 < bad.item()
+        assert acc["acc_real"] == 0 and acc["acc_policy"] == 0 and acc["acc_mismatch"] == 0
+
+
+class TestNetworks:
+    def test_encoder_outputs_unit_latents(self):
+        norm = FeatureNormalizer(torch.zeros(7), torch.ones(7))
+        z = MotionEncoder(norm, window=4, latent_dim=16, hidden_dims=(32,))(torch.randn(5, 4, 7) * 10)
+        assert z.shape == (5, 16)
+        torch.testing.assert_close(z.norm(dim=-1), torch.ones(5))
+
+    def test_discriminator_loss_moves_the_right_way_on_a_tiny_batch(self):
+        torch.manual_seed(0)
+        norm = FeatureNormalizer(torch.zeros(3), torch.ones(3))
+        d = ConditionalDiscriminator(norm, window=2, latent_dim=4, hidden_dims=(32,))
+        opt = torch.optim.Adam(d.parameters(), lr=1e-2)
+        z = F.normalize(torch.randn(16, 4), dim=-1)
+        real, fake = torch.randn(16, 2, 3) + 1.0, torch.randn(16, 2, 3) - 1.0
+        losses = []
+        for _ in range(30):
+            loss, _ = L.ternary_discriminator_loss(d(real, z), d(fake, z), d(real, torch.roll(z, 1, 0)))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        assert losses[-1] < 0.7 * losses[0]
+        assert (d(real, z) > d(fake, z)).float().mean() > 0.9
+
+
+class TestLatentEnv:
+    def test_windows_at_an_episode_boundary_end_in_the_pre_reset_state(self, motion_lib):
+        base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=3, device="cpu"), episode_length=4), motion_lib=motion_lib)
+        env = LatentEnv(base, latent_dim=8, disc_window=3)
+        for step in range(4):
+            z_before = env.latents.clone()
+            _, _, dones, extras = env.step(torch.zeros(3, env.num_actions))
+        assert dones.all()
+        w = extras["disc_windows"]
+        torch.testing.assert_close(w[:, -1], extras["observations_before_reset"])
+        assert not torch.allclose(w[:, -1], base.obs_t)  # the post-reset state is not in the window
+        torch.testing.assert_close(extras["latents"], z_before)  # the latent the policy acted with
+        assert extras["disc_valid"].all()
+        # the next episode's history starts from its own reset state
+        torch.testing.assert_close(env.history, base.obs_t[:, None].expand(-1, 3, -1))
+        _, _, _, extras = env.step(torch.zeros(3, env.num_actions))
+        assert not extras["disc_valid"].any()
+
+    def test_observation_carries_the_latent(self, motion_lib):
+        base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu")), motion_lib=motion_lib)
+        env = LatentEnv(base, latent_dim=8, disc_window=3)
+        obs = env.get_observations()["policy"]
+        assert obs.shape == (2, base.num_obs + 8)
+        torch.testing.assert_close(obs[:, -8:].norm(dim=-1), torch.ones(2))
+
+
+class TestTinyTraining:
+    def test_two_iterations_write_a_checkpoint_that_reloads_to_identical_actions(self, motion_lib, tmp_path):
+        from anyskill.learning import latest_checkpoint, train_llc
+        from anyskill.tasks.llc_calm import make_config
+
+        env_cfg, latent_cfg, train_cfg = make_config(num_envs=4, device="cpu")
+        train_cfg["num_steps_per_env"] = 8
+        train_cfg["save_interval"] = 1
+        for part in ("actor", "critic"):
+            train_cfg[part]["hidden_dims"] = [32, 32]
+        a = train_cfg["algorithm"]
+        a.update(encoder_hidden_dims=[32], discriminator_hidden_dims=[32], discriminator_batch_size=16, discriminator_updates=2,
+                 policy_window_buffer=64)
+        runner = train_llc(env_cfg, latent_cfg, train_cfg, tmp_path, iterations=2, motion_lib=motion_lib, progress=False)
+        ckpt = latest_checkpoint(tmp_path)
+        assert ckpt is not None and ckpt.name == "model_1.pt"
+        obs = runner.env.get_observations()
+        policy = runner.get_inference_policy()
+        with torch.no_grad():
+            before = policy(obs).clone()
+            z_before = runner.alg.encoder(torch.ones(1, a["encoder_window"], runner.env.env.num_obs))
+        for p in list(policy.parameters()) + list(runner.alg.encoder.parameters()):
+            p.data.add_(1.0)  # spoil the weights, then reload
+        runner.load(str(ckpt))
+        with torch.no_grad():
+            torch.testing.assert_close(runner.get_inference_policy()(obs), before)
+            torch.testing.assert_close(runner.alg.encoder(torch.ones(1, a["encoder_window"], runner.env.env.num_obs)), z_before)
+        assert math.isfinite(runner.alg.style_reward(runner.env.history, runner.env.latents).mean().item())
