@@ -3,7 +3,7 @@ PY ?= python3
 STAMP := .install.stamp
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install assets test bench-sim view-motion train-llc train-text help
+.PHONY: install assets test bench-sim bench-llc view-motion train-llc train-text help
 
 help:
 	@echo "make install | assets | test | bench-sim | view-motion CLIP=name [SIM=1] [OUT=file.gif] | train-llc | train-text TEXT=..."
@@ -34,8 +34,13 @@ OUT ?= runs/motions/$(CLIP)$(if $(SIM),_sim).gif
 view-motion: $(STAMP)
 	$(PY) -m anyskill.cli view-motion $(CLIP) --out $(OUT) $(if $(SIM),--sim)
 
-train-llc:
-	@echo "make train-llc: not implemented yet (issue: low-level controller)"; exit 2
+# CALM low-level controller: GPU defaults (4096 worlds); LLC_ARGS="--resume" continues runs/llc.
+LLC_ARGS ?=
+train-llc: $(STAMP)
+	$(PY) -m anyskill.cli train-llc $(LLC_ARGS)
+
+bench-llc: $(STAMP)
+	$(PY) -m anyskill.cli bench-llc $(BENCH_LLC_ARGS)
 
 train-text:
 	@echo "make train-text: not implemented yet (issue: high-level policy). Closest working command: make view-motion CLIP=h_amp_humanoid_walk"; exit 2

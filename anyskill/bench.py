@@ -156,3 +156,32 @@ def bench_pd_stability(*, num_worlds: int = 4, steps: int = 90, zero_steps: int 
             peak = max(peak, float(qd.abs().max()) if finite else float("inf"))
         out["modes"][mode.value] = {"peak_hinge_speed": peak, "divergence_resets": env.divergence_total()}
     return out
+
+
+def bench_llc(env_cfg, latent_cfg: dict, train_cfg: dict, *, motion_lib, iterations: int = 10, warmup: int = 2) -> dict:
+    """Training samples/s of the CALM LLC: rollout (sim + policy + style reward) and every update
+    (PPO, discriminator, encoder) included, over ``iterations`` after ``warmup`` iterations."""
+    from .envs import LatentEnv
+    from .learning import AtomicRunner
+
+    env = LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg)
+    runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
+    runner.learn(warmup, init_at_random_ep_len=True)
+    _sync(env.env.wp_device)
+    t0 = time.perf_counter()
+    runner.learn(iterations)
+    _sync(env.env.wp_device)
+    elapsed = time.perf_counter() - t0
+    samples = iterations * env.num_envs * train_cfg["num_steps_per_env"]
+    dev = env.env.wp_device
+    return {
+        "benchmark": "llc",
+        "device": dev,
+        "device_name": wp.get_device(dev).name if dev != "cpu" else "cpu",
+        "num_envs": env.num_envs,
+        "num_steps_per_env": train_cfg["num_steps_per_env"],
+        "iterations": iterations,
+        "samples_per_s": round(samples / elapsed),
+        "seconds_per_iteration": round(elapsed / iterations, 3),
+        "divergence_resets": env.env.divergence_total(),
+    }

@@ -100,6 +100,25 @@ def _simulate_tracking(lib, frames):
     return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
 
 
+def _cmd_bench_llc(args) -> None:
+    from .bench import bench_llc
+    from .motion import MotionLib
+    from .sim import resolve_device
+    from .tasks.llc_calm import make_config
+
+    device = resolve_device(args.device)
+    results = []
+    for n in args.num_envs or ([4096, 16384] if device.startswith("cuda") else [16]):
+        env_cfg, latent_cfg, train_cfg = make_config(num_envs=n, device=device)
+        result = bench_llc(env_cfg, latent_cfg, train_cfg, motion_lib=MotionLib(device=device), iterations=args.iterations, warmup=args.warmup)
+        print(json.dumps(result), flush=True)
+        results.append(result)
+    out = {"benchmark": "llc", "results": results}
+    print(json.dumps(out, indent=2))
+    if args.out:
+        _write_json_atomic(out, args.out)
+
+
 def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
@@ -113,7 +132,8 @@ def _cmd_train_llc(args) -> None:
         train_cfg["save_interval"] = args.save_interval
     motion_lib = MotionLib(device=device)
     run_dir = Path(args.run_dir)
-    runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib, resume=args.resume)
+    runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
+                       resume=args.resume, max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
 
 
@@ -138,6 +158,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_bench_pd)
 
+    p = sub.add_parser("bench-llc", help="CALM LLC training samples/s (everything included) as JSON")
+    p.add_argument("--device", default=None)
+    p.add_argument("--num-envs", type=int, nargs="*", help="default: 4096 16384 on GPU, 16 on CPU")
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=_cmd_bench_llc)
+
     p = sub.add_parser("train-llc", help="train the CALM low-level controller (rsl-rl PPO + encoder + discriminator)")
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 4096 on GPU, 16 on CPU)")
@@ -145,6 +173,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--run-dir", default="runs/llc")
     p.add_argument("--resume", action="store_true", help="continue from the newest model_*.pt in --run-dir")
     p.add_argument("--save-interval", type=int, default=None)
+    p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_train_llc)
 

@@ -13,6 +13,8 @@ checkpoint.
 
 from __future__ import annotations
 
+import time
+
 import torch
 from tensordict import TensorDict
 
@@ -22,7 +24,11 @@ from . import calm_losses as L
 from .motion_features import MotionFeatures
 from .networks import ConditionalDiscriminator, FeatureNormalizer, MotionEncoder
 
-__all__ = ["CALM"]
+__all__ = ["CALM", "TimeBudgetReached"]
+
+
+class TimeBudgetReached(Exception):
+    """Raised at the start of an update once ``CALM.deadline`` (time.time()) has passed."""
 
 
 class CALM(PPO):
@@ -46,6 +52,7 @@ class CALM(PPO):
         self.policy_window_buffer = policy_window_buffer
         self.style_reward_scale = style_reward_scale
         self.progress = None  # an optional tqdm bar, advanced once per update
+        self.deadline: float | None = None  # wall-clock time after which update() stops the run
         self.encoder = self.discriminator = self.calm_optimizer = self.motion = None
 
     # ----------------------------------------------------------------------------- construction
@@ -147,6 +154,8 @@ class CALM(PPO):
         return totals
 
     def update(self) -> dict[str, float]:
+        if self.deadline is not None and time.time() > self.deadline:
+            raise TimeBudgetReached
         loss_dict = super().update()
         loss_dict.update(self.calm_update())
         self._buffer_step = 0

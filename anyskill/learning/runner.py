@@ -39,8 +39,15 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
 
 
 def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *, iterations: int, motion_lib,
-              resume: bool = False, progress: bool = True) -> AtomicRunner:
-    """Train (or resume) the CALM low-level controller in ``run_dir``; returns the runner."""
+              resume: bool = False, progress: bool = True, max_seconds: float | None = None) -> AtomicRunner:
+    """Train (or resume) the CALM low-level controller in ``run_dir``; returns the runner.
+
+    ``max_seconds`` stops the run cleanly (checkpoint written, logs flushed) once that much wall
+    time has passed, so a long training can be split over calls of limited length with ``resume``.
+    """
+    import time
+
+    from .calm import TimeBudgetReached
     from tqdm import tqdm
 
     from ..envs import HumanoidEnv, LatentEnv
@@ -63,8 +70,15 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     os.replace(tmp, run_dir / "config.json")
     bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not progress)
     runner.alg.progress = bar
+    runner.alg.deadline = None if max_seconds is None else time.time() + max_seconds
     try:
         runner.learn(iterations, init_at_random_ep_len=ckpt is None)
+    except TimeBudgetReached:
+        it = runner.current_learning_iteration
+        runner.save(str(run_dir / f"model_{it}.pt"))
+        if runner.logger.writer is not None:
+            runner.logger.stop_logging_writer()
+        print(f"time budget of {max_seconds:.0f} s reached: saved {run_dir / f'model_{it}.pt'}; continue with --resume")
     finally:
         bar.close()
     return runner
