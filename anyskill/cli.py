@@ -137,6 +137,27 @@ def _cmd_train_llc(args) -> None:
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
 
 
+def _cmd_render_motion(args) -> None:
+    import imageio.v2 as imageio
+
+    from .motion import MotionLib
+    from .render import CameraConfig, ShadingConfig, render_motion
+    from .sim import resolve_device
+
+    device = resolve_device(args.device)
+    lib = MotionLib(clips=[_clip_file(args.clip)])
+    frames = lib.clip_frames(0)
+    if args.frames:
+        frames = type(frames)(**{k: v[: args.frames] if v is not None else None for k, v in frames.__dict__.items()})
+    camera = CameraConfig(width=args.size, height=args.size, offset=tuple(args.offset), follow=not args.fixed_eye)
+    images = render_motion(frames, camera=camera, shading=ShadingConfig(supersample=args.supersample),
+                           batch_size=args.batch, device=device)  # fmt: skip
+    out = Path(args.out or f"runs/motions/{Path(args.clip).stem}_render.gif")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(out, list(images.numpy()), duration=1000.0 / float(lib.fps[0]), loop=0)
+    print(f"wrote {out} ({images.shape[0]} frames, {args.batch} worlds per batch, {device})")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="anyskill", description="open-vocabulary physical skills for simulated humanoids")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -182,6 +203,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="GIF path (default: runs/motions/CLIP.gif)")
     p.add_argument("--sim", action="store_true", help="also simulate PD tracking of the clip from its first frame")
     p.set_defaults(func=_cmd_view_motion)
+
+    p = sub.add_parser("render-motion", help="render a motion clip with the batched ray-casting renderer to a GIF")
+    p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")
+    p.add_argument("--out", default=None, help="GIF path (default: runs/motions/CLIP_render.gif)")
+    p.add_argument("--frames", type=int, default=None, help="render only the first N frames")
+    p.add_argument("--batch", type=int, default=64, help="frames rendered at once, one simulator world each")
+    p.add_argument("--size", type=int, default=224, help="image width and height [px]")
+    p.add_argument("--supersample", type=int, default=2, help="rays per pixel along each axis")
+    p.add_argument("--offset", type=float, nargs=3, default=[3.0, 0.0, 1.0], metavar=("X", "Y", "Z"),
+                   help="eye position [m]: x, y relative to the pelvis, z above the ground")
+    p.add_argument("--fixed-eye", action="store_true",
+                   help="keep the eye at OFFSET from the world origin, only turning to the pelvis (clips that travel leave it)")
+    p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
+    p.set_defaults(func=_cmd_render_motion)
 
     args = parser.parse_args(argv)
     if getattr(args, "out", None) is None and args.command == "view-motion":

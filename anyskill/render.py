@@ -20,6 +20,7 @@ motions). :func:`render_motion` renders a clip frame-batch by frame-batch throug
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -120,7 +121,7 @@ class BatchRenderer:
         self.camera = camera or CameraConfig()
         self.shading = shading or ShadingConfig()
         self.device = sim.device
-        self.torch_device = wp.device_to_torch(self.device)
+        self.torch_device = torch.device(wp.device_to_torch(self.device))
         spec = sim.spec
         if self.camera.target_body not in spec.body_names:
             raise ValueError(f"CameraConfig.target_body {self.camera.target_body!r} is not one of {spec.body_names}")
@@ -221,14 +222,22 @@ class BatchRenderer:
             )
         return b
 
+    def _on_torch_stream(self):
+        """Launch on torch's current CUDA stream, so the kernels are ordered after the torch ops that
+        wrote their inputs and before those that read the images (HumanoidEnv makes it Warp's stream)."""
+        if self.torch_device.type != "cuda":
+            return contextlib.nullcontext()
+        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.torch_device)))
+
     def _render(self, body_q: wp.array, shape_count: int) -> torch.Tensor:
         n = body_q.shape[0]
         b = self._buffers_for(n)
-        rk.launch_camera_poses(body_q, self.target_body, self.camera.offset, b["camera_pose"], follow=self.camera.follow)
-        if self.shape_count:
-            rk.launch_shape_poses(body_q, self.shape_body, self.shape_transform, b["shape_pose"])
-        rk.launch_render_worlds(b["camera_pose"], b["shape_pose"], self.shape_type, self.shape_scale, self.shape_color,
-                                self._params(shape_count), b["image"], b["hit_shape"])  # fmt: skip
+        with self._on_torch_stream():
+            rk.launch_camera_poses(body_q, self.target_body, self.camera.offset, b["camera_pose"], follow=self.camera.follow)
+            if self.shape_count:
+                rk.launch_shape_poses(body_q, self.shape_body, self.shape_transform, b["shape_pose"])
+            rk.launch_render_worlds(b["camera_pose"], b["shape_pose"], self.shape_type, self.shape_scale, self.shape_color,
+                                    self._params(shape_count), b["image"], b["hit_shape"])  # fmt: skip
         self.hit_shape = wp.to_torch(b["hit_shape"])
         self.camera_pose = wp.to_torch(b["camera_pose"])
         image = wp.to_torch(b["image"])
@@ -271,6 +280,13 @@ class BatchRenderer:
         return self._render(wp.from_torch(self._poses, dtype=wp.transform), shape_count)
 
 
+def _same_stream(device):
+    """Run torch on Warp's stream of ``device`` (CUDA), as HumanoidEnv does; nothing on the CPU."""
+    if not str(device).startswith("cuda"):
+        return contextlib.nullcontext()
+    return torch.cuda.stream(wp.stream_to_torch(wp.get_stream(device)))
+
+
 def render_motion(frames, *, camera: CameraConfig | None = None, shading: ShadingConfig | None = None,
                   batch_size: int = 64, device: str | None = None, sim=None) -> torch.Tensor:  # fmt: skip
     """Render the frames of a clip through the simulator, ``batch_size`` frames as that many worlds at once.
@@ -289,12 +305,13 @@ def render_motion(frames, *, camera: CameraConfig | None = None, shading: Shadin
     n = sim.num_worlds
     ids = torch.arange(n, device=tdev)
     out = []
-    for start in range(0, num, n):
-        rows = torch.arange(start, start + n).clamp(max=num - 1)  # the last batch repeats its final frame
-        get = lambda k: getattr(frames, k)[rows].to(tdev, torch.float32)  # noqa: E731
-        sim.set_joint_state(ids, get("root_pos"), get("root_rot"), get("root_lin_vel"), get("root_ang_vel"),
-                            get("dof_pos"), get("dof_vel"))  # fmt: skip
-        out.append(renderer.render()[: min(n, num - start)].cpu())
+    fields = ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")
+    with _same_stream(sim.device):  # torch writes the joint state that Warp's FK reads
+        for start in range(0, num, n):
+            rows = torch.arange(start, start + n).clamp(max=num - 1)  # the last batch repeats its final frame
+            state = [getattr(frames, k)[rows.to(getattr(frames, k).device)].to(tdev, torch.float32) for k in fields]
+            sim.set_joint_state(ids, *state)
+            out.append(renderer.render()[: min(n, num - start)].cpu())
     return torch.cat(out)
 
 
@@ -309,7 +326,8 @@ def bench_render(num_worlds_list=(1, 4, 16), *, width: int = 224, height: int = 
     from .sim import HumanoidSim, SimConfig
 
     sim = HumanoidSim(SimConfig(num_worlds=1, device=device))
-    renderer = BatchRenderer(sim, CameraConfig(width=width, height=height), ShadingConfig(shadows=shadows, supersample=supersample))
+    shading = ShadingConfig(shadows=shadows, supersample=supersample)
+    renderer = BatchRenderer(sim, CameraConfig(width=width, height=height), shading)
     rest = wp.to_torch(sim.views.body_q)[0].clone()  # (bodies, 7)
     results = []
     for n in num_worlds_list:

@@ -443,7 +443,7 @@ def render_worlds(
             acc = acc + color
             if si == centre and sj == centre:
                 hit_shape[w, i, j] = s
-    acc = acc * (inv_ss * inv_ss)
+    acc = acc / float(ss * ss)
     if params.silhouette != 0:
         image[w, i, j] = acc
     else:
