@@ -119,6 +119,28 @@ def _cmd_bench_llc(args) -> None:
         _write_json_atomic(out, args.out)
 
 
+def _cmd_eval_llc(args) -> None:
+    from .learning.evaluate_llc import evaluate_llc, load_llc_runner
+    from .motion import MotionLib
+    from .sim import resolve_device
+    from .tasks.llc_calm import make_config
+
+    device = resolve_device(args.device)
+    ckpt = Path(args.checkpoint)
+    num_envs = args.num_envs or (256 if device.startswith("cuda") else 8)
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device)
+    saved = ckpt.parent / "config.json"
+    if saved.is_file():  # the run's own network and latent settings
+        cfg = json.loads(saved.read_text())
+        latent_cfg, train_cfg = cfg["latent"], cfg["train"]
+    runner = load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device))
+    out = Path(args.out or ckpt.parent / "eval")
+    metrics = evaluate_llc(runner, out, episode_seconds=args.episode_seconds, fidelity_seconds=args.fidelity_seconds,
+                           run_dir=ckpt.parent)
+    print(json.dumps(metrics, indent=2))
+    print(f"wrote {out}/eval.json, {out}/llc_grid.gif" + (f", {out}/curves.png" if (out / "curves.png").exists() else ""))
+
+
 def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
@@ -197,6 +219,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_train_llc)
+
+    p = sub.add_parser("eval-llc", help="fall rate, latent retrieval, a video grid and curves of an LLC checkpoint")
+    p.add_argument("checkpoint", help="model_*.pt of a train-llc run (its config.json beside it is used)")
+    p.add_argument("--device", default=None)
+    p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 256 on GPU, 8 on CPU)")
+    p.add_argument("--episode-seconds", type=float, default=10.0)
+    p.add_argument("--fidelity-seconds", type=float, default=4.0)
+    p.add_argument("--out", default=None, help="output folder (default: <run>/eval)")
+    p.set_defaults(func=_cmd_eval_llc)
 
     p = sub.add_parser("view-motion", help="render a motion clip (and optionally its PD tracking in Newton) to a GIF")
     p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")

@@ -133,6 +133,8 @@ class BatchRenderer:
         self.target_body = int(self.body_index_np[spec.body_names.index(self.camera.target_body)])
         self._build_template(sim.model)
         self._buffers: dict[str, wp.array] | None = None
+        self.hit_shape: torch.Tensor | None = None
+        self.camera_pose: torch.Tensor | None = None
 
     # ----------------------------------------------------------------------------- shapes
     def _build_template(self, model) -> None:

@@ -19,7 +19,7 @@ import torch
 import warp as wp
 
 from .asset import HumanoidSpec, load_humanoid_spec
-from .kernels.resets import zero_masked_rows
+from .kernels.resets import world_mask_to_articulations, zero_masked_rows
 from .paths import humanoid_usd_path
 from .rotations import quat_rotate
 
@@ -160,6 +160,7 @@ class HumanoidSim:
         self.joint_f = self.control.joint_f.reshape((n, self.dofs_per_world))
         self.body_com = self.model.body_com.reshape((n, self.bodies_per_world))
         self._reset_mask = wp.zeros(n, dtype=wp.bool, device=self.device)
+        self._articulation_mask = wp.zeros(self.model.articulation_count, dtype=wp.bool, device=self.device)
         tdev = wp.device_to_torch(self.device)
         self._dof_q_index_t = torch.as_tensor(self.dof_q_index_np, dtype=torch.long, device=tdev)
         self._dof_qd_index_t = torch.as_tensor(self.dof_qd_index_np, dtype=torch.long, device=tdev)
@@ -272,11 +273,14 @@ class HumanoidSim:
         self.refresh_reset_worlds(self._reset_mask)
 
     def refresh_reset_worlds(self, mask: wp.array) -> None:
-        """After joint state was written for the worlds in ``mask`` (num_worlds,) bool: body poses by FK,
-        and MuJoCo's warm start forgotten so a diverged world cannot poison its next episode."""
+        """After joint state was written for the worlds in ``mask`` (num_worlds,) bool: body poses by FK
+        (of every articulation in those worlds: the humanoid and any free scene objects), and MuJoCo's
+        warm start forgotten so a diverged world cannot poison its next episode."""
         import newton
 
-        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=mask)
+        wp.launch(world_mask_to_articulations, dim=self.model.articulation_count,
+                  inputs=[mask, self.model.articulation_world], outputs=[self._articulation_mask], device=self.device)
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self._articulation_mask)
         warm = getattr(getattr(self.solver, "mjw_data", None), "qacc_warmstart", None)
         if warm is not None and warm.ndim == 2 and warm.shape[0] == self.num_worlds:
             wp.launch(zero_masked_rows, dim=warm.shape, inputs=[mask, warm], device=self.device)

@@ -138,3 +138,39 @@ def render_stick_figure_png(
     fig.savefig(out_path)
     plt.close(fig)
     return out_path
+
+
+def render_stick_figure_grid_gif(
+    clips: Sequence,
+    parent_indices: Sequence[int],
+    out_path: str | Path,
+    titles: Sequence[str] | None = None,
+    fps: float = 30,
+    stride: int = 2,
+    cols: int = 4,
+    elev: float = 15.0,
+    azim: float = -60.0,
+) -> Path:
+    """A GIF with one panel per clip; each clip is (T, [K,] B, 3) [m] (first figure grey when K > 1).
+
+    Clips are cut to the shortest length; every ``stride``-th frame is drawn.
+    """
+    arrays = [_as_array(c) for c in clips]
+    length = min(len(a) for a in arrays)
+    rows = -(-len(arrays) // cols)
+    colors = _bone_colors(parent_indices, None)
+    fig = plt.figure(figsize=(2.6 * cols, 2.6 * rows), dpi=70)
+    frames = []
+    for t in range(0, length, stride):
+        fig.clf()
+        for k, a in enumerate(arrays):
+            ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
+            ax.view_init(elev=elev, azim=azim)
+            _draw(ax, a[t], parent_indices, colors, titles[k] if titles else None)
+        fig.tight_layout()
+        frames.append(_figure_frame(fig))
+    plt.close(fig)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(out_path, frames, duration=1000.0 * stride / float(fps), loop=0)
+    return out_path

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import warp as wp
 
-__all__ = ["reset_worlds", "zero_masked_rows", "advance_counter"]
+__all__ = ["reset_worlds", "zero_masked_rows", "advance_counter", "world_mask_to_articulations"]
 
 
 @wp.func
@@ -142,3 +142,15 @@ def zero_masked_rows(mask: wp.array[wp.bool], values: wp.array2d[wp.float32]):
 def advance_counter(counter: wp.array[wp.int32]):
     """counter[0] += 1: a fresh random stream for the next reset launch (graph-safe)."""
     counter[0] = counter[0] + 1
+
+
+@wp.kernel
+def world_mask_to_articulations(
+    world_mask: wp.array[wp.bool],
+    articulation_world: wp.array[wp.int32],
+    articulation_mask: wp.array[wp.bool],
+):
+    """articulation_mask[a] = world_mask[articulation_world[a]] (Newton's FK masks articulations, not worlds)."""
+    a = wp.tid()
+    w = articulation_world[a]
+    articulation_mask[a] = w >= 0 and world_mask[w]

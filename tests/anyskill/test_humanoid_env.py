@@ -103,6 +103,27 @@ class TestStepping:
         assert env.divergence_total() == 0
 
 
+class TestScenes:
+    def test_resets_pose_the_humanoid_of_every_world_with_a_free_scene_object(self, tmp_path, motion_lib):
+        from pxr import Gf, Usd, UsdGeom, UsdPhysics
+
+        path = tmp_path / "ball.usda"
+        stage = Usd.Stage.CreateNew(str(path))
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+        ball = UsdGeom.Xform.Define(stage, "/ball")  # a free rigid body: a second articulation per world
+        ball.AddTranslateOp().Set(Gf.Vec3d(1.0, 0.0, 0.15))
+        UsdPhysics.RigidBodyAPI.Apply(ball.GetPrim())
+        UsdPhysics.CollisionAPI.Apply(UsdGeom.Sphere.Define(stage, "/ball/geom").GetPrim())
+        stage.GetRootLayer().Save()
+        env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=4, device="cpu", scene_paths=(str(path),))), motion_lib=motion_lib)
+        assert env.sim.model.articulation_count == 8
+        gen = torch.Generator().manual_seed(5)
+        clips = motion_lib.sample_clips(4, generator=gen)
+        st = motion_lib.state_at(clips, motion_lib.sample_times(clips, generator=gen))
+        env.reset_to(torch.arange(4), st)
+        np.testing.assert_allclose(env.body_pos_t.numpy(), st.body_pos.numpy(), atol=1e-3)
+
+
 class TestBadConfig:
     def test_unknown_key_body_is_named(self):
         with pytest.raises(ValueError, match="left_paw"):

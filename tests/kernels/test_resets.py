@@ -98,3 +98,12 @@ class TestZeroMaskedRows:
         vals = wp.array(np.ones((3, 4), np.float32), dtype=wp.float32, device=DEV)
         wp.launch(resets.zero_masked_rows, dim=(3, 4), inputs=[wp.array([True, False, True], dtype=wp.bool, device=DEV), vals], device=DEV)
         assert vals.numpy().sum(axis=1).tolist() == [0.0, 4.0, 0.0]
+
+
+class TestWorldMaskToArticulations:
+    def test_every_articulation_of_a_masked_world_is_selected(self):
+        art_world = wp.array([0, 0, 1, 1, 2, 2], dtype=wp.int32, device=DEV)
+        out = wp.zeros(6, dtype=wp.bool, device=DEV)
+        wp.launch(resets.world_mask_to_articulations, dim=6,
+                  inputs=[wp.array([True, False, True], dtype=wp.bool, device=DEV), art_world], outputs=[out], device=DEV)
+        assert out.numpy().tolist() == [True, True, False, False, True, True]

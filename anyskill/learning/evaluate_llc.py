@@ -1,0 +1,132 @@
+"""Measure a trained CALM low-level controller: falls, latent fidelity, pictures.
+
+- **fall rate**: worlds started from random reference frames, each driven by one latent
+  z = E(a random clip window) for a whole episode (default 10 s); the fraction that fell;
+- **latent fidelity**: for each clip, start at its first frame with z = E(its first window),
+  run ``fidelity_seconds``, encode the produced motion with E, and rank the commanded clip among
+  all clips by cosine similarity to their latents: top-1 / top-5 retrieval (chance 1/C, 5/C);
+- **pictures**: a stick-figure GIF grid of up to 8 clips (reference grey, policy black) and a
+  PNG of the training curves from the run's TensorBoard logs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from types import SimpleNamespace
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["load_llc_runner", "evaluate_llc"]
+
+CURVE_TAGS = ["Train/mean_episode_length", "/style_reward", "/fall_rate", "Loss/disc", "Loss/acc_real", "Loss/acc_policy",
+              "Loss/acc_mismatch", "Loss/grad_penalty", "Loss/align", "Loss/uniform", "Loss/value", "Perf/total_fps"]
+
+
+def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg: dict, motion_lib):
+    """An ``AtomicRunner`` over a fresh env with the checkpoint's weights (no logging)."""
+    from ..envs import HumanoidEnv, LatentEnv
+    from .runner import AtomicRunner
+
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"LLC checkpoint {checkpoint} does not exist")
+    env = LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg)
+    runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
+    state = torch.load(checkpoint, map_location=env.device, weights_only=False)
+    want = runner.alg.get_policy().state_dict()
+    for key, value in state.get("actor_state_dict", {}).items():
+        if key in want and want[key].shape != value.shape:
+            raise ValueError(f"{checkpoint}: actor {key} has shape {tuple(value.shape)}, this env needs {tuple(want[key].shape)}")
+    runner.load(str(checkpoint), map_location=env.device)
+    runner.alg.eval_mode()
+    return runner
+
+
+def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Run the policy with ``latents`` held fixed; returns (features (steps, N, F), body_pos (steps, N, B, 3), fell (N,))."""
+    env, base = runner.env, runner.env.env
+    policy = runner.get_inference_policy(device=env.device)
+    n = env.num_envs
+    if start_state is not None:
+        base.reset_to(torch.arange(n, device=env.device), start_state)
+    else:
+        base.reset()
+    env.latents.copy_(latents)
+    env.latent_timer.fill_(10**9)
+    features, bodies = [], []
+    fell = torch.zeros(n, dtype=torch.bool, device=env.device)
+    finished = torch.zeros(n, dtype=torch.bool, device=env.device)
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs = env.get_observations()
+            _, _, dones, extras = env.step(policy(obs))
+            features.append(extras["observations_before_reset"].clone())
+            bodies.append(base.body_pos_t.clone())
+            fell |= base.terminated_t & ~finished
+            finished |= dones
+            env.latents.copy_(latents)  # keep the commanded latent after resets too
+    return torch.stack(features), torch.stack(bodies), fell
+
+
+def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, fidelity_seconds: float = 4.0,
+                 num_videos: int = 8, run_dir: str | Path | None = None) -> dict:
+    """Write eval.json, llc_grid.gif and (if ``run_dir`` has logs) curves.png into ``out_dir``; return the metrics."""
+    from ..plots import plot_scalars
+    from ..viz import render_stick_figure_grid_gif
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env, alg = runner.env, runner.alg
+    base, ml, feats, enc = env.env, env.env.motion_lib, alg.motion, alg.encoder
+    hz = base.cfg.sim.control_hz
+    n = env.num_envs
+    with torch.inference_mode():
+        windows, _, _ = feats.sample_windows(n, enc.window)
+        z_random = enc(windows)
+    _, _, fell = _fixed_latent_rollout(runner, z_random, int(round(episode_seconds * hz)))
+    fall_rate = float(fell.float().mean())
+
+    # latent fidelity: one world per clip (in chunks of num_envs worlds)
+    num_clips = feats.num_clips
+    with torch.inference_mode():
+        clip_ids = torch.arange(num_clips, device=feats.device)
+        z_clip = enc(feats.windows(clip_ids, torch.zeros_like(clip_ids), enc.window))
+    steps = int(round(fidelity_seconds * hz))
+    z_made, videos = [], []
+    for lo in range(0, num_clips, n):
+        ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
+        pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
+        st = ml.state_at(pad, torch.zeros(n, device=feats.device))
+        start = SimpleNamespace(**{k: getattr(st, k) for k in ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")})
+        f, bodies, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, start)
+        with torch.inference_mode():
+            made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
+        z_made.append(made)
+        for j, c in enumerate(ids.tolist()):
+            if len(videos) < num_videos:
+                frames = ml.clip_frames(c).body_pos[:steps].to(bodies.device)
+                t = min(len(frames), steps)
+                videos.append((ml.clip_names[c], torch.stack([frames[:t], bodies[:t, j]], dim=1).cpu()))
+    sim = F.normalize(torch.cat(z_made), dim=-1) @ z_clip.T  # (C, C): produced vs commanded latents
+    rank = (sim > sim.diagonal()[:, None]).sum(-1)  # how many clips beat the commanded one
+    metrics = {
+        "num_worlds": n,
+        "episode_seconds": episode_seconds,
+        "fall_rate": fall_rate,
+        "fidelity_seconds": fidelity_seconds,
+        "num_clips": num_clips,
+        "top1_retrieval": float((rank < 1).float().mean()),
+        "top5_retrieval": float((rank < 5).float().mean()),
+        "chance_top1": 1.0 / num_clips,
+    }
+    tmp = out_dir / "eval.json.tmp"
+    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+    os.replace(tmp, out_dir / "eval.json")
+    render_stick_figure_grid_gif([v for _, v in videos], ml.parent_indices, out_dir / "llc_grid.gif",
+                                 titles=[name.removesuffix(".npz")[:22] for name, _ in videos], fps=hz, stride=3)
+    if run_dir is not None and any(Path(run_dir).glob("events.out.tfevents*")):
+        plot_scalars(run_dir, CURVE_TAGS, out_dir / "curves.png", title=f"LLC training ({Path(run_dir).name})")
+    return metrics
