@@ -3,10 +3,11 @@ PY ?= python3
 STAMP := .install.stamp
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install assets test bench-sim bench-llc view-motion train-llc train-text help
+.PHONY: install assets test bench-sim bench-llc eval-llc render-motion view-motion train-llc train-text help
 
 help:
-	@echo "make install | assets | test | bench-sim | view-motion CLIP=name [SIM=1] [OUT=file.gif] | train-llc | train-text TEXT=..."
+	@echo "make install | assets | test | bench-sim | bench-llc | view-motion CLIP=name [SIM=1] [OUT=file.gif] | render-motion CLIP=name"
+	@echo "     train-llc [LLC_ARGS=--resume] | eval-llc CKPT=... | train-text TEXT=... (not implemented yet)"
 
 $(STAMP): setup.py
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
@@ -38,6 +39,16 @@ view-motion: $(STAMP)
 LLC_ARGS ?=
 train-llc: $(STAMP)
 	$(PY) -m anyskill.cli train-llc $(LLC_ARGS)
+
+# Fall rate, latent retrieval, a video grid and curves of an LLC checkpoint: make eval-llc CKPT=runs/llc/model_500.pt
+CKPT ?=
+eval-llc: $(STAMP)
+	@test -n "$(CKPT)" || { echo "make eval-llc CKPT=path/to/model_N.pt"; exit 2; }
+	$(PY) -m anyskill.cli eval-llc $(CKPT)
+
+# A clip rendered by the batched Warp renderer (one world per frame) to a GIF.
+render-motion: $(STAMP)
+	$(PY) -m anyskill.cli render-motion $(CLIP) --out runs/motions/$(CLIP)_render.gif
 
 bench-llc: $(STAMP)
 	$(PY) -m anyskill.cli bench-llc $(BENCH_LLC_ARGS)

@@ -133,3 +133,11 @@ class TestTinyTraining:
             torch.testing.assert_close(runner.get_inference_policy()(obs), before)
             torch.testing.assert_close(runner.alg.encoder(torch.ones(1, a["encoder_window"], runner.env.env.num_obs)), z_before)
         assert math.isfinite(runner.alg.style_reward(runner.env.history, runner.env.latents).mean().item())
+
+        from anyskill.learning.evaluate_llc import evaluate_llc
+
+        metrics = evaluate_llc(runner, tmp_path / "eval", episode_seconds=0.5, fidelity_seconds=1.0, num_videos=2, run_dir=tmp_path)
+        assert metrics["num_clips"] == 3 and 0.0 <= metrics["fall_rate"] <= 1.0
+        assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
+        for name in ("eval.json", "llc_grid.gif", "curves.png"):
+            assert (tmp_path / "eval" / name).stat().st_size > 0
