@@ -120,25 +120,39 @@ def _cmd_bench_llc(args) -> None:
 
 
 def _cmd_eval_llc(args) -> None:
-    from .learning.evaluate_llc import evaluate_llc, load_llc_runner
-    from .motion import MotionLib
+    from .learning.evaluate_llc import evaluate_llc
     from .sim import resolve_device
-    from .tasks.llc_calm import make_config
 
     device = resolve_device(args.device)
     ckpt = Path(args.checkpoint)
-    num_envs = args.num_envs or (256 if device.startswith("cuda") else 8)
-    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device)
-    saved = ckpt.parent / "config.json"
-    if saved.is_file():  # the run's own network and latent settings
-        cfg = json.loads(saved.read_text())
-        latent_cfg, train_cfg = cfg["latent"], cfg["train"]
-    runner = load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device))
+    runner = _llc_runner_from_checkpoint(ckpt, device, args.num_envs or (256 if device.startswith("cuda") else 8))
     out = Path(args.out or ckpt.parent / "eval")
     metrics = evaluate_llc(runner, out, episode_seconds=args.episode_seconds, fidelity_seconds=args.fidelity_seconds,
                            run_dir=ckpt.parent)
     print(json.dumps(metrics, indent=2))
     print(f"wrote {out}/eval.json, {out}/llc_grid.gif" + (f", {out}/curves.png" if (out / "curves.png").exists() else ""))
+
+
+def _llc_runner_from_checkpoint(ckpt: Path, device: str, num_envs: int):
+    from .learning.evaluate_llc import load_llc_runner
+    from .motion import MotionLib
+    from .tasks.llc_calm import make_config
+
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device)
+    saved = ckpt.parent / "config.json"
+    if saved.is_file():  # the run's own network and latent settings
+        cfg = json.loads(saved.read_text())
+        latent_cfg, train_cfg = cfg["latent"], cfg["train"]
+    return load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device))
+
+
+def _cmd_export_llc(args) -> None:
+    from .learning.frozen_llc import export_llc
+    from .sim import resolve_device
+
+    runner = _llc_runner_from_checkpoint(Path(args.checkpoint), resolve_device(args.device), 2)
+    out = export_llc(runner, args.out)
+    print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB)")
 
 
 def _cmd_train_llc(args) -> None:
@@ -228,6 +242,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--fidelity-seconds", type=float, default=4.0)
     p.add_argument("--out", default=None, help="output folder (default: <run>/eval)")
     p.set_defaults(func=_cmd_eval_llc)
+
+    p = sub.add_parser("export-llc", help="write a train-llc checkpoint as a small frozen LLC file for inference")
+    p.add_argument("checkpoint")
+    p.add_argument("--out", required=True, help="output .pt (policy, encoder, clip latents)")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_cmd_export_llc)
 
     p = sub.add_parser("view-motion", help="render a motion clip (and optionally its PD tracking in Newton) to a GIF")
     p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")

@@ -141,3 +141,16 @@ class TestTinyTraining:
         assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
         for name in ("eval.json", "llc_grid.gif", "curves.png"):
             assert (tmp_path / "eval" / name).stat().st_size > 0
+
+        from anyskill.learning.frozen_llc import FrozenLLC, export_llc
+
+        path = export_llc(runner, tmp_path / "llc.pt")
+        llc = FrozenLLC(path)
+        llc.check_env(runner.env.env)
+        obs = runner.env.get_observations()
+        with torch.no_grad():
+            want = runner.get_inference_policy()(obs)
+        got = llc.act(obs["policy"][:, : llc.num_obs], obs["policy"][:, llc.num_obs :])
+        torch.testing.assert_close(got, want, atol=2e-2, rtol=2e-2)  # float16 weights
+        assert llc.latents.shape[1] == llc.latent_dim == 64 and set(llc.latent_clip.tolist()) == {0, 1, 2}
+        torch.testing.assert_close(llc.latents.norm(dim=-1), torch.ones(len(llc.latents)))
