@@ -1,6 +1,7 @@
-"""Environments: the vectorized humanoid (and, later, wrappers for the LLC and HLC learners)."""
+"""Environments: the vectorized humanoid, and the wrappers the LLC (latents) and HLC (text reward) learn on."""
 
+from .hlc_env import HLCConfig, HLCEnv
 from .humanoid_env import EnvConfig, HumanoidEnv
 from .latent_env import LatentEnv
 
-__all__ = ["EnvConfig", "HumanoidEnv", "LatentEnv"]
+__all__ = ["EnvConfig", "HumanoidEnv", "LatentEnv", "HLCConfig", "HLCEnv"]

@@ -153,7 +153,8 @@ def _kick(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _knee_up(q: PoseQuantities, side: str) -> Tensor:
-    return _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.12, 0.04) * _lt(_z(q, f"{side}_foot"), 0.55, 0.06)
+    knee_high = _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.12, 0.04) * _lt(_z(q, f"{side}_foot"), 0.55, 0.06)
+    return knee_high * _gt(q.pelvis_z, 0.6, 0.04)
 
 
 def _upright(q: PoseQuantities) -> Tensor:
@@ -211,7 +212,10 @@ def _default_phrases() -> list[Phrase]:
         # legs
         Phrase("squatting low with the knees deeply bent", 1.5, _squat),
         Phrase("kneeling with the knees on the floor", 1.2,
-               lambda q: _lt(torch.minimum(_z(q, "right_shin"), _z(q, "left_shin")), 0.15, 0.03) * _upright(q)),
+               lambda q: _lt(torch.minimum(_z(q, "right_shin"), _z(q, "left_shin")), 0.15, 0.03)
+               * _lt(q.tilt, 45 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.25, 0.04)),
+        Phrase("sitting on the floor", 1.5,
+               lambda q: _lt(q.pelvis_z, 0.3, 0.04) * _lt(q.tilt, 50 * DEG, 6 * DEG) * _gt(q.head_z, 0.45, 0.04)),
         Phrase("both feet off the ground in the air", 1.5, _airborne),
         Phrase("standing on the left foot with the right foot lifted", 1.0, lambda q: _foot_lifted(q, "right")),
         Phrase("standing on the right foot with the left foot lifted", 1.0, lambda q: _foot_lifted(q, "left")),

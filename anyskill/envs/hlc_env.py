@@ -1,0 +1,132 @@
+"""The high-level policy's env: choose a latent every few LLC steps, rewarded by text similarity.
+
+``HLCEnv`` wraps ``HumanoidEnv`` and a frozen LLC (``FrozenLLC`` or anything with
+``act(obs, z)``, ``latents`` and ``latent_dim``). An action (num_envs, latent_dim) is
+normalised onto the LLC's latent sphere and held for ``llc_steps`` LLC steps (30 Hz -> 6 Hz).
+The reward after those steps is
+
+    r = w_text * cos(f_agent, f_text) + w_latent * exp(-4 ||z - z_hat||)
+
+with f_agent from a scorer (CLIP on rendered images, or the offline scorer on the state;
+anything with ``agent_features(env) -> (N, D)`` and ``text_features(texts) -> (M, D)``) and
+z_hat the LLC latent nearest to z among ``latent_candidates`` drawn from the LLC's set (the
+official code's best match; keeps z on the manifold of natural motions).
+
+Early termination as the paper states: the humanoid env resets a world whose head is under
+0.15 m (``EnvConfig.min_body_height``); here, a world whose similarity dropped
+``drop_patience`` times in a row is reset with probability ``drop_reset_prob`` and its counter
+zeroed. ``early_termination=False`` turns the similarity rule off (the ablation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+
+from rsl_rl.env import VecEnv
+
+from .humanoid_env import HumanoidEnv
+
+__all__ = ["HLCConfig", "HLCEnv"]
+
+
+@dataclass
+class HLCConfig:
+    """HLC settings; lengths in LLC (control) steps unless named otherwise."""
+
+    llc_steps: int = 5
+    w_text: float = 1.0
+    w_latent: float = 0.1
+    latent_candidates: int = 128
+    early_termination: bool = True
+    drop_patience: int = 8
+    drop_reset_prob: float = 0.8
+    seed: int = 0
+
+
+class HLCEnv(VecEnv):
+    """Latent actions (num_envs, latent_dim) at 1/llc_steps of the control rate; observations = humanoid observations."""
+
+    def __init__(self, env: HumanoidEnv, llc, scorer, text: str, cfg: HLCConfig | None = None):
+        self.env, self.llc, self.scorer = env, llc, scorer
+        self.cfg_hlc = cfg or HLCConfig()
+        self.cfg = env.cfg
+        if hasattr(llc, "check_env"):
+            llc.check_env(env)
+        if not text or not text.strip():
+            raise ValueError("the instruction text is empty")
+        self.text = text
+        self.text_features = F.normalize(scorer.text_features([text]).to(env.device).float(), dim=-1)  # (1, D)
+        self.num_envs = env.num_envs
+        self.num_actions = llc.latent_dim
+        self.device = env.device
+        self.max_episode_length = -(-env.max_episode_length // self.cfg_hlc.llc_steps)
+        self._episode_length = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.generator = torch.Generator(device=self.device).manual_seed(self.cfg_hlc.seed)
+        self.llc_latents = llc.latents.to(self.device)
+        self.similarity = self._similarity()
+        self.drop_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self._episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self._episode_length.copy_(value)
+
+    def _similarity(self) -> torch.Tensor:
+        f = F.normalize(self.scorer.agent_features(self.env).to(self.device).float(), dim=-1)
+        return (f @ self.text_features.T).squeeze(-1)
+
+    def nearest_llc_latent(self, z: torch.Tensor) -> torch.Tensor:
+        """(N, D) for each z the closest of ``latent_candidates`` latents drawn from the LLC's set."""
+        k = min(self.cfg_hlc.latent_candidates, len(self.llc_latents))
+        idx = torch.randint(len(self.llc_latents), (z.shape[0], k), device=self.device, generator=self.generator)
+        cand = self.llc_latents[idx]  # (N, k, D)
+        best = (cand - z[:, None]).norm(dim=-1).argmin(dim=-1)
+        return cand[torch.arange(z.shape[0], device=self.device), best]
+
+    def get_observations(self) -> TensorDict:
+        return TensorDict({"policy": self.env.obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
+
+    def reset(self) -> TensorDict:
+        self.env.reset()
+        self._episode_length.zero_()
+        self.drop_count.zero_()
+        self.similarity = self._similarity()
+        return self.get_observations()
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        c = self.cfg_hlc
+        z = F.normalize(actions.to(self.device).float(), dim=-1)
+        done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        timeout = torch.zeros_like(done)
+        for _ in range(c.llc_steps):
+            _, _, d, extras = self.env.step(self.llc.act(self.env.obs_t, z))
+            timeout |= extras["time_outs"] & ~done
+            done |= d
+        timeout &= done
+        sim = self._similarity()
+        z_hat = self.nearest_llc_latent(z)
+        reward = c.w_text * sim + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1))
+        dropped = (sim < self.similarity) & ~done
+        self.drop_count = torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count))
+        self._episode_length += 1
+        if c.early_termination:
+            hit = self.drop_count >= c.drop_patience
+            self.drop_count[hit] = 0
+            coin = torch.rand(self.num_envs, device=self.device, generator=self.generator) < c.drop_reset_prob
+            cut = (hit & coin).nonzero(as_tuple=False).flatten()
+            if cut.numel():
+                self.env.reset(cut)
+                done[cut] = True
+                sim[cut] = self._similarity()[cut]
+        self._episode_length[done] = 0
+        self.drop_count[done] = 0
+        self.similarity = sim
+        extras = {"time_outs": timeout, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * sim).mean()}}
+        return self.get_observations(), reward, done, extras

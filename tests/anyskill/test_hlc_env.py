@@ -1,0 +1,95 @@
+"""HLCEnv with a stand-in LLC and scorer (CPU): action rate, reward formula, early termination."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from anyskill.envs import EnvConfig, HumanoidEnv
+from anyskill.envs.hlc_env import HLCConfig, HLCEnv
+from anyskill.sim import SimConfig
+
+N, D = 3, 8
+
+
+class CountingLLC:
+    """Zero actions; counts calls and remembers the latents it was given."""
+
+    latent_dim = D
+
+    def __init__(self):
+        self.calls, self.seen = 0, []
+        self.latents = F.normalize(torch.eye(D), dim=-1)  # the LLC's latent set: the axes
+
+    def act(self, obs, z):
+        self.calls += 1
+        self.seen.append(z.clone())
+        return torch.zeros(obs.shape[0], 28)
+
+
+class HeadHeightScorer:
+    """Agent feature = (head height, 1); text feature (1, 0): cosine grows with the head height."""
+
+    def __init__(self, values=None):
+        self.values = values
+
+    def agent_features(self, env):
+        if self.values is not None:
+            return self.values.pop(0)
+        h = env.body_pos_t[:, 2, 2]
+        return torch.stack([h, torch.ones_like(h)], dim=-1)
+
+    def text_features(self, texts):
+        return torch.tensor([[1.0, 0.0]]).expand(len(texts), 2)
+
+
+@pytest.fixture
+def base():
+    """No fall termination, so only the HLC's own rules end episodes here."""
+    return HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu"), reset_mode="default", min_body_height={}))
+
+
+class TestHLCEnv:
+    def test_one_action_drives_five_llc_steps_with_a_unit_latent(self, base):
+        llc = CountingLLC()
+        env = HLCEnv(base, llc, HeadHeightScorer(), "stand tall")
+        env.step(torch.full((N, D), 3.0))
+        assert llc.calls == 5 and env.max_episode_length == 60
+        torch.testing.assert_close(llc.seen[0].norm(dim=-1), torch.ones(N))
+
+    def test_reward_is_text_similarity_plus_latent_prior(self, base):
+        llc = CountingLLC()
+        cfg = HLCConfig(w_text=2.0, w_latent=0.5, latent_candidates=D)
+        env = HLCEnv(base, llc, HeadHeightScorer(), "stand tall", cfg)
+        action = torch.zeros(N, D)
+        action[:, 0] = 1.0  # exactly an LLC latent: the prior term is exp(0) = 1
+        _, reward, _, extras = env.step(action)
+        h = base.body_pos_t[:, 2, 2]
+        sim = h / torch.sqrt(h**2 + 1.0)
+        torch.testing.assert_close(reward, 2.0 * sim + 0.5, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(extras["log"]["/similarity"], sim.mean(), atol=1e-5, rtol=1e-5)
+
+    def test_eight_successive_drops_reset_the_world(self, base):
+        falling = [torch.tensor([[10.0 - k, 1.0]] * N) for k in range(20)]  # similarity drops every step
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(drop_reset_prob=1.0))
+        dones = []
+        for _ in range(8):
+            dones.append(env.step(torch.ones(N, D))[2].clone())
+        assert not any(d.any() for d in dones[:7]) and dones[7].all()
+        assert (env.drop_count == 0).all() and (env.episode_length_buf == 0).all()
+
+    def test_no_similarity_reset_without_early_termination(self, base):
+        falling = [torch.tensor([[10.0 - k, 1.0]] * N) for k in range(20)]
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(early_termination=False))
+        assert not any(env.step(torch.ones(N, D))[2].any() for _ in range(9))
+
+    def test_a_low_head_ends_the_episode(self):
+        # zero LLC actions: the PD targets sit mid-range and the humanoid collapses within ~2 s
+        base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu"), reset_mode="default", min_body_height={"head": 0.15}))
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
+        assert any(env.step(torch.ones(N, D))[2].all() for _ in range(20))
+
+    def test_empty_text_is_refused(self, base):
+        with pytest.raises(ValueError, match="empty"):
+            HLCEnv(base, CountingLLC(), HeadHeightScorer(), "   ")
