@@ -69,6 +69,14 @@ class HLCEnv(VecEnv):
         self.llc_latents = llc.latents.to(self.device)
         self.similarity = self._similarity()
         self.drop_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.recorder: list[torch.Tensor] | None = None  # set to a list to record body poses every LLC step
+        self._body_index = torch.as_tensor(env.sim.body_index_np, dtype=torch.long, device=self.device)
+
+    def body_poses(self) -> torch.Tensor:
+        """(N, bodies, 7) canonical body origins and rotations (xyzw) of every world, world frame."""
+        import warp as wp
+
+        return wp.to_torch(self.env.sim.views.body_q)[:, self._body_index].clone()
 
     @property
     def episode_length_buf(self) -> torch.Tensor:
@@ -97,7 +105,7 @@ class HLCEnv(VecEnv):
         self.env.reset()
         self._episode_length.zero_()
         self.drop_count.zero_()
-        self.similarity = self._similarity()
+        self.similarity.copy_(self._similarity())
         return self.get_observations()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
@@ -107,6 +115,8 @@ class HLCEnv(VecEnv):
         timeout = torch.zeros_like(done)
         for _ in range(c.llc_steps):
             _, _, d, extras = self.env.step(self.llc.act(self.env.obs_t, z))
+            if self.recorder is not None:
+                self.recorder.append(self.body_poses())
             timeout |= extras["time_outs"] & ~done
             done |= d
         timeout &= done
@@ -114,7 +124,7 @@ class HLCEnv(VecEnv):
         z_hat = self.nearest_llc_latent(z)
         reward = c.w_text * sim + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1))
         dropped = (sim < self.similarity) & ~done
-        self.drop_count = torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count))
+        self.drop_count.copy_(torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count)))
         self._episode_length += 1
         if c.early_termination:
             hit = self.drop_count >= c.drop_patience
@@ -127,6 +137,6 @@ class HLCEnv(VecEnv):
                 sim[cut] = self._similarity()[cut]
         self._episode_length[done] = 0
         self.drop_count[done] = 0
-        self.similarity = sim
+        self.similarity.copy_(sim)
         extras = {"time_outs": timeout, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * sim).mean()}}
         return self.get_observations(), reward, done, extras

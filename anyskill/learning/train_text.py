@@ -1,0 +1,127 @@
+"""One instruction -> a trained high-level policy, with its outputs in a run folder.
+
+``train_text`` trains plain rsl-rl PPO on ``HLCEnv`` (frozen LLC, text reward), then
+``evaluate_text_policy`` runs the deterministic policy for one episode in every world and
+writes:
+
+- ``scores.json``: the similarity score (100 x cosine of the agent's features and the text's,
+  per frame, as the paper's tables; the scorer is named), episode lengths, fall rate;
+- ``states.npz``: per-frame body positions and rotations (xyzw) of the evaluation episodes,
+  canonical body order, (worlds, frames, bodies, 3 / 4), plus per-HLC-step similarity;
+- ``best_episode.gif``: the world with the highest mean similarity, rendered from the
+  training camera; ``curves.png``: reward and similarity curves; the checkpoints and logs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+__all__ = ["make_hlc_train_cfg", "train_text", "evaluate_text_policy"]
+
+
+def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100) -> dict:
+    """rsl-rl runner config for the HLC: PPO, actor/critic MLPs [1024, 512] (the paper's)."""
+    hidden = [1024, 512]
+    return {
+        "num_steps_per_env": num_steps_per_env,
+        "save_interval": save_interval,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "logger": "tensorboard",
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
+                      "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0, "entropy_coef": 0.0, "learning_rate": 1e-4,
+                      "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01},
+        "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True,
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
+        "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True},
+    }
+
+
+def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True):
+    """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner."""
+    from tqdm import tqdm
+
+    from ..paths import REPO_ROOT
+    from .runner import AtomicRunner
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    runner = AtomicRunner(hlc_env, train_cfg, log_dir=str(run_dir), device=hlc_env.device)
+    runner.logger.git_status_repos = [str(REPO_ROOT / "anyskill")]
+    bar = tqdm(total=iterations, desc=f"train-text {hlc_env.text[:30]!r}", unit="it", disable=not progress)
+    update = runner.alg.update
+
+    def update_with_progress():
+        out = update()
+        bar.update(1)
+        return out
+
+    runner.alg.update = update_with_progress
+    try:
+        runner.learn(iterations, init_at_random_ep_len=True)
+    finally:
+        bar.close()
+        runner.alg.update = update
+    return runner
+
+
+@torch.no_grad()
+def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, renderer=None, fps: float = 30.0) -> dict:
+    """One deterministic episode in every world; writes scores.json, states.npz, best_episode.gif, curves.png."""
+    import imageio
+
+    from ..plots import plot_scalars
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = runner.env
+    policy = runner.get_inference_policy(device=env.device)
+    obs = env.reset()
+    env.recorder = [env.body_poses()]
+    sims, alive, fell = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device), []
+    lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+    for _ in range(int(env.max_episode_length)):
+        obs, _, done, _ = env.step(policy(obs))
+        sims.append(env.similarity.clone())
+        lengths += alive.long()
+        fell.append(env.env.terminated_t & alive)
+        alive &= ~done
+        if not alive.any():
+            break
+    frames = torch.stack(env.recorder, dim=1)  # (N, T, B, 7)
+    env.recorder = None
+    sim = torch.stack(sims, dim=1)  # (N, steps + 1)
+    valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
+    per_world = (sim * valid).sum(1) / valid.sum(1)
+    best = int(per_world.argmax())
+    scores = {
+        "text": env.text,
+        "scorer": scorer_name,
+        "similarity_score": round(100.0 * float(per_world.mean()), 3),
+        "similarity_score_best_world": round(100.0 * float(per_world[best]), 3),
+        "mean_episode_length_hlc_steps": float(lengths.float().mean()),
+        "fall_rate": float(torch.stack(fell).any(0).float().mean()) if fell else 0.0,
+        "num_worlds": env.num_envs,
+    }
+    tmp = out_dir / "scores.json.tmp"
+    tmp.write_text(json.dumps(scores, indent=2) + "\n")
+    os.replace(tmp, out_dir / "scores.json")
+    tmp = out_dir / "states.tmp.npz"
+    np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),
+                        similarity=sim.cpu().numpy(), episode_length_hlc_steps=lengths.cpu().numpy(),
+                        body_names=np.array(env.env.spec.body_names))
+    os.replace(tmp, out_dir / "states.npz")
+    if renderer is not None:
+        t_end = int(lengths[best]) * env.cfg_hlc.llc_steps + 1
+        images = [renderer.render_poses(frames[best, t : t + 64]).clone() for t in range(0, t_end, 64)]
+        video = (torch.cat(images)[:t_end].clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
+        imageio.mimsave(out_dir / "best_episode.gif", list(video), duration=1000.0 / fps, loop=0)
+    logs = Path(runner.logger.log_dir) if runner.logger.log_dir else None
+    if logs is not None and any(logs.glob("events.out.tfevents*")):
+        plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length", "Loss/value",
+                            "Policy/mean_std"], out_dir / "curves.png", title=f"HLC: {env.text}")
+    return scores
