@@ -154,7 +154,6 @@ class HumanoidSim:
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
         self.views = self._views(self.state_0)
-        self._views_1 = self._views(self.state_1)
         n = self.num_worlds
         self.joint_target_q = self.control.joint_target_q.reshape((n, self.coords_per_world))
         self.joint_f = self.control.joint_f.reshape((n, self.dofs_per_world))
@@ -225,10 +224,6 @@ class HumanoidSim:
             "dof_q_index": wp.array(self.dof_q_index_np, dtype=wp.int32, device=dev),
             "dof_qd_index": wp.array(self.dof_qd_index_np, dtype=wp.int32, device=dev),
         }
-
-    def torch_view(self, arr: wp.array) -> torch.Tensor:
-        """The same memory as a torch tensor (transforms/spatial vectors get a trailing 7/6 axis)."""
-        return wp.to_torch(arr)
 
     # ----------------------------------------------------------------------------- stepping
     def simulate(self, pre_substep=None) -> None:

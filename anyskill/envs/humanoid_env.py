@@ -16,7 +16,6 @@ for the last transition of an episode).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -250,17 +249,6 @@ class HumanoidEnv(VecEnv):
         self._reset_finished(use_done_flags=False)
         self.force_reset_t.zero_()
         return self.get_observations()
-
-    def rest_state(self, n: int) -> SimpleNamespace:
-        """n copies of the rest pose: upright at ``default_root_height``, all joint angles and velocities zero."""
-        zeros3 = torch.zeros(n, 3, device=self.device)
-        root_pos = zeros3.clone()
-        root_pos[:, 2] = self.cfg.default_root_height
-        root_rot = torch.zeros(n, 4, device=self.device)
-        root_rot[:, 3] = 1.0
-        zeros_d = torch.zeros(n, self.num_actions, device=self.device)
-        return SimpleNamespace(root_pos=root_pos, root_rot=root_rot, root_lin_vel=zeros3, root_ang_vel=zeros3,
-                               dof_pos=zeros_d, dof_vel=zeros_d)
 
     def reset_to(self, world_ids: torch.Tensor, state) -> TensorDict:
         """Put worlds in ``state`` (anything with root_pos/rot/lin_vel/ang_vel, dof_pos/vel; e.g. a MotionState)."""
