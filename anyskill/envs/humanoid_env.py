@@ -36,17 +36,17 @@ class EnvConfig:
     """Episode, observation and reset settings; lengths in control steps, heights in metres."""
 
     sim: SimConfig = field(default_factory=SimConfig)
-    episode_length: int = 300
-    key_bodies: tuple[str, ...] = ("right_hand", "left_hand", "right_foot", "left_foot")
-    min_body_height: dict[str, float] = field(default_factory=lambda: {"head": 0.15})
-    termination_min_steps: int = 2
-    max_joint_speed: float = 200.0
-    max_root_distance: float = 1000.0
-    reset_mode: str = "reference"
-    reference_init_prob: float = 1.0
-    default_root_height: float = 0.89
-    seed: int = 0
-    action_range_scale: float = 0.7
+    episode_length: int = 300  # control steps (10 s at 30 Hz), then a time-out
+    key_bodies: tuple[str, ...] = ("right_hand", "left_hand", "right_foot", "left_foot")  # observed relative to the root
+    min_body_height: dict[str, float] = field(default_factory=lambda: {"head": 0.15})  # a body below its height = a fall
+    termination_min_steps: int = 2  # falls count from this episode step on
+    max_joint_speed: float = 200.0  # [rad/s] faster = diverged (reset and counted)
+    max_root_distance: float = 1000.0  # [m] farther = diverged
+    reset_mode: str = "reference"  # "reference": motion frames (needs a MotionLib); "default": the rest pose
+    reference_init_prob: float = 1.0  # in "reference" mode, the share of resets from motion frames (AMP's hybrid init)
+    default_root_height: float = 0.89  # [m] pelvis height of the rest pose (feet on the ground)
+    seed: int = 0  # seeds the device-side reset sampling
+    action_range_scale: float = 0.7  # PD target range = offset +- scale x joint range (AMP)
     cuda_graph: bool = True
 
 
