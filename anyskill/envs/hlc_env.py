@@ -7,7 +7,7 @@ The reward after those steps is
 
     r = w_text * cos(f_agent, f_text) + w_latent * exp(-4 ||z - z_hat||)
 
-with f_agent from a scorer (CLIP on rendered images, or the offline scorer on the state;
+(the text term is any variant of ``anyskill.rewards.variants``; plain cosine by default) with f_agent from a scorer (CLIP on rendered images, or the offline scorer on the state;
 anything with ``agent_features(env) -> (N, D)`` and ``text_features(texts) -> (M, D)``) and
 z_hat the LLC latent nearest to z among ``latent_candidates`` drawn from the LLC's set (the
 official code's best match; keeps z on the manifold of natural motions).
@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+import warp as wp
 from tensordict import TensorDict
 
 from rsl_rl.env import VecEnv
@@ -50,8 +51,11 @@ class HLCConfig:
 class HLCEnv(VecEnv):
     """Latent actions (num_envs, latent_dim) at 1/llc_steps of the control rate; observations = humanoid observations."""
 
-    def __init__(self, env: HumanoidEnv, llc, scorer, text: str, cfg: HLCConfig | None = None):
+    def __init__(self, env: HumanoidEnv, llc, scorer, text: str, cfg: HLCConfig | None = None, text_reward=None):
+        from ..rewards.variants import Cosine
+
         self.env, self.llc, self.scorer = env, llc, scorer
+        self.text_reward = text_reward or Cosine()
         self.cfg_hlc = cfg or HLCConfig()
         self.cfg = env.cfg
         if hasattr(llc, "check_env"):
@@ -67,15 +71,13 @@ class HLCEnv(VecEnv):
         self._episode_length = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(self.cfg_hlc.seed)
         self.llc_latents = llc.latents.to(self.device)
-        self.similarity = self._similarity()
+        self.similarity = self._similarity()[1]
         self.drop_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.recorder: list[torch.Tensor] | None = None  # set to a list to record body poses every LLC step
         self._body_index = torch.as_tensor(env.sim.body_index_np, dtype=torch.long, device=self.device)
 
     def body_poses(self) -> torch.Tensor:
         """(N, bodies, 7) canonical body origins and rotations (xyzw) of every world, world frame."""
-        import warp as wp
-
         return wp.to_torch(self.env.sim.views.body_q)[:, self._body_index].clone()
 
     @property
@@ -86,9 +88,10 @@ class HLCEnv(VecEnv):
     def episode_length_buf(self, value: torch.Tensor) -> None:
         self._episode_length.copy_(value)
 
-    def _similarity(self) -> torch.Tensor:
+    def _similarity(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(agent features (N, D) unit, cosine to the text (N,))."""
         f = F.normalize(self.scorer.agent_features(self.env).to(self.device).float(), dim=-1)
-        return (f @ self.text_features.T).squeeze(-1)
+        return f, (f @ self.text_features.T).squeeze(-1)
 
     def nearest_llc_latent(self, z: torch.Tensor) -> torch.Tensor:
         """(N, D) for each z the closest of ``latent_candidates`` latents drawn from the LLC's set."""
@@ -105,7 +108,8 @@ class HLCEnv(VecEnv):
         self.env.reset()
         self._episode_length.zero_()
         self.drop_count.zero_()
-        self.similarity.copy_(self._similarity())
+        self.similarity.copy_(self._similarity()[1])
+        self.text_reward.reset(torch.arange(self.num_envs, device=self.device))
         return self.get_observations()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
@@ -120,9 +124,11 @@ class HLCEnv(VecEnv):
             timeout |= extras["time_outs"] & ~done
             done |= d
         timeout &= done
-        sim = self._similarity()
+        feats, sim = self._similarity()
+        self.text_reward.reset(done.nonzero(as_tuple=False).flatten())
+        r_text = self.text_reward(feats, self.text_features[0], root_lin_vel=wp.to_torch(self.env.root_lin_vel))
         z_hat = self.nearest_llc_latent(z)
-        reward = c.w_text * sim + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1))
+        reward = c.w_text * r_text + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1))
         dropped = (sim < self.similarity) & ~done
         self.drop_count.copy_(torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count)))
         self._episode_length += 1
@@ -134,9 +140,9 @@ class HLCEnv(VecEnv):
             if cut.numel():
                 self.env.reset(cut)
                 done[cut] = True
-                sim[cut] = self._similarity()[cut]
+                sim[cut] = self._similarity()[1][cut]
         self._episode_length[done] = 0
         self.drop_count[done] = 0
         self.similarity.copy_(sim)
-        extras = {"time_outs": timeout, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * sim).mean()}}
+        extras = {"time_outs": timeout, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
         return self.get_observations(), reward, done, extras

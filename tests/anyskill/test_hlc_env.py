@@ -70,6 +70,15 @@ class TestHLCEnv:
         torch.testing.assert_close(reward, 2.0 * sim + 0.5, atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(extras["log"]["/similarity"], sim.mean(), atol=1e-5, rtol=1e-5)
 
+    def test_a_named_text_reward_variant_replaces_the_cosine(self, base):
+        from anyskill.rewards.variants import make_text_reward
+
+        cfg = HLCConfig(w_text=1.0, w_latent=0.0)
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall", cfg, text_reward=make_text_reward("clip_s"))
+        _, reward, _, _ = env.step(torch.ones(N, D))
+        h = base.body_pos_t[:, 2, 2]
+        torch.testing.assert_close(reward, 2.5 * (h / torch.sqrt(h**2 + 1.0)), atol=1e-5, rtol=1e-5)
+
     def test_eight_successive_drops_reset_the_world(self, base):
         falling = [torch.tensor([[10.0 - k, 1.0]] * N) for k in range(20)]  # similarity drops every step
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(drop_reset_prob=1.0))

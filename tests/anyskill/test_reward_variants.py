@@ -1,0 +1,56 @@
+"""Text-reward variants against hand-computed values."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from anyskill.rewards.variants import VARIANTS, make_text_reward
+
+TEXT = torch.tensor([1.0, 0.0, 0.0])
+AGENT = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+
+
+class TestVariants:
+    def test_cosine(self):
+        torch.testing.assert_close(make_text_reward("cosine")(AGENT, TEXT), torch.tensor([1.0, 0.0, -1.0, math.sqrt(0.5)]))
+
+    def test_clip_s_clamps_negatives_and_scales(self):
+        torch.testing.assert_close(make_text_reward("clip_s")(AGENT, TEXT), torch.tensor([2.5, 0.0, 0.0, 2.5 * math.sqrt(0.5)]))
+
+    def test_projection_full_alpha_keeps_only_the_goal_direction(self):
+        r = make_text_reward("projection", baseline=torch.tensor([0.0, 1.0, 0.0]), alpha=1.0)(AGENT, TEXT)
+        # d = normalize(g - b) = (1, -1, 0)/sqrt2; x = s - g; r = 1 - 1/2 (x.d)^2
+        x = torch.nn.functional.normalize(AGENT, dim=-1) - TEXT
+        d = torch.tensor([1.0, -1.0, 0.0]) / math.sqrt(2)
+        torch.testing.assert_close(r, 1 - 0.5 * (x @ d) ** 2)
+        assert r[0] == pytest.approx(1.0)
+
+    def test_projection_zero_alpha_is_the_l2_reward(self):
+        r = make_text_reward("projection", baseline=torch.tensor([0.0, 1.0, 0.0]), alpha=0.0)(AGENT, TEXT)
+        cos = torch.tensor([1.0, 0.0, -1.0, math.sqrt(0.5)])
+        torch.testing.assert_close(r, cos)  # 1 - 1/2 |s - g|^2 = cos for unit vectors
+
+    def test_avgpool_averages_over_the_window_and_forgets_on_reset(self):
+        reward = make_text_reward("avgpool", window=2)
+        a = torch.tensor([[1.0, 0.0, 0.0]])
+        b = torch.tensor([[0.0, 1.0, 0.0]])
+        assert reward(a, TEXT).item() == pytest.approx(1.0)
+        assert reward(b, TEXT).item() == pytest.approx(math.sqrt(0.5))  # mean of a and b
+        assert reward(b, TEXT).item() == pytest.approx(0.0)  # a left the window
+        reward.reset(torch.tensor([0]))
+        assert reward(a, TEXT).item() == pytest.approx(1.0)
+
+    def test_velocity_bonus_caps_at_the_reference_speed(self):
+        vel = torch.tensor([[0.5, 0.0, 9.0], [3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        r = make_text_reward("velocity_bonus", weight=0.2, reference_speed=1.0)(AGENT, TEXT, root_lin_vel=vel)
+        torch.testing.assert_close(r, torch.tensor([1.1, 0.2, -1.0, math.sqrt(0.5)]))
+        with pytest.raises(ValueError, match="root_lin_vel"):
+            make_text_reward("velocity_bonus")(AGENT, TEXT)
+
+    def test_unknown_name_lists_the_choices(self):
+        with pytest.raises(ValueError, match="cosine"):
+            make_text_reward("nope")
+        assert set(VARIANTS) == {"cosine", "projection", "clip_s", "avgpool", "velocity_bonus"}
