@@ -35,10 +35,16 @@ OUT ?= runs/motions/$(CLIP)$(if $(SIM),_sim).gif
 view-motion: $(STAMP)
 	$(PY) -m anyskill.cli view-motion $(CLIP) --out $(OUT) $(if $(SIM),--sim)
 
-# CALM low-level controller: GPU defaults (4096 worlds); LLC_ARGS="--resume" continues runs/llc.
+# CALM low-level controller: GPU defaults (4096 worlds per GPU); LLC_ARGS="--resume" continues runs/llc.
+# GPUS=N runs one process per GPU with torchrun (rsl-rl's multi-GPU path; NVLink multicast off).
 LLC_ARGS ?=
+GPUS ?= 1
 train-llc: $(STAMP)
+ifeq ($(GPUS),1)
 	$(PY) -m anyskill.cli train-llc $(LLC_ARGS)
+else
+	NCCL_NVLS_ENABLE=0 $(PY) -m torch.distributed.run --standalone --nproc_per_node=$(GPUS) -m anyskill.cli train-llc $(LLC_ARGS)
+endif
 
 # Fall rate, latent retrieval, a video grid and curves of an LLC checkpoint: make eval-llc CKPT=runs/llc/model_500.pt
 CKPT ?=

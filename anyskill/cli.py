@@ -162,6 +162,8 @@ def _cmd_train_llc(args) -> None:
     from .tasks.llc_calm import make_config
 
     device = resolve_device(args.device)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     num_envs = args.num_envs or (4096 if device.startswith("cuda") else 16)
     env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed)
     if args.save_interval:

@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict
 
 from rsl_rl.algorithms import PPO
+from rsl_rl.utils import reduce_gradients_in_buckets
 
 from . import calm_losses as L
 from .motion_features import MotionFeatures
@@ -77,8 +78,9 @@ class CALM(PPO):
         self.disc_window = latent_env.disc_window
         self.encoder = MotionEncoder(norm, c["encoder_window"], c["latent_dim"], c["encoder_hidden_dims"]).to(self.device)
         self.discriminator = ConditionalDiscriminator(norm, self.disc_window, c["latent_dim"], c["discriminator_hidden_dims"]).to(self.device)
-        params = list(self.encoder.net.parameters()) + list(self.discriminator.net.parameters())
-        self.calm_optimizer = torch.optim.Adam(params, lr=self.discriminator_learning_rate)
+        self.calm_optimizer = torch.optim.Adam(self._calm_parameters(), lr=self.discriminator_learning_rate)
+        if self.is_multi_gpu:
+            self._broadcast_calm()
         steps = self.storage.num_transitions_per_env
         self._keep_per_step = max(1, min(latent_env.num_envs, self.policy_window_buffer // steps))
         self._policy_windows = torch.zeros(steps * self._keep_per_step, self.disc_window, self.motion.num_features, device=self.device)
@@ -88,6 +90,29 @@ class CALM(PPO):
         latent_env.reward_fn = self.style_reward
         latent_env.latent_sampler = self.sample_latents
         latent_env.reset()
+
+    def _deadline_passed(self) -> bool:
+        """Rank 0's clock decides for every rank, so all stop at the same iteration."""
+        if self.deadline is None:
+            return False
+        passed = torch.tensor(float(time.time() > self.deadline), device=self.device)
+        if self.is_multi_gpu:
+            torch.distributed.broadcast(passed, src=0)
+        return bool(passed.item())
+
+    def _calm_parameters(self) -> list[torch.nn.Parameter]:
+        return list(self.encoder.net.parameters()) + list(self.discriminator.net.parameters())
+
+    def _broadcast_calm(self) -> None:
+        for module in (self.encoder, self.discriminator):
+            for tensor in module.state_dict().values():
+                torch.distributed.broadcast(tensor, src=0)
+
+    def broadcast_parameters(self) -> None:
+        """Rank 0's actor, critic, encoder and discriminator weights to every rank."""
+        super().broadcast_parameters()
+        if self.encoder is not None:
+            self._broadcast_calm()
 
     # ----------------------------------------------------------------------------- hooks
     @torch.no_grad()
@@ -147,6 +172,8 @@ class CALM(PPO):
             loss = disc_loss + self.gradient_penalty_weight * gp + self.alignment_weight * align + self.uniformity_weight * uniform
             self.calm_optimizer.zero_grad()
             loss.backward()
+            if self.is_multi_gpu:  # average E's and D's gradients over ranks, as rsl-rl does the actor's
+                reduce_gradients_in_buckets(self._calm_parameters(), self.gpu_world_size, self.grad_reduce_bucket_mb)
             self.calm_optimizer.step()
             stats = {"disc": disc_loss, "grad_penalty": gp, "align": align, "uniform": uniform, **acc}
             for key, value in stats.items():
@@ -154,7 +181,7 @@ class CALM(PPO):
         return totals
 
     def update(self) -> dict[str, float]:
-        if self.deadline is not None and time.time() > self.deadline:
+        if self._deadline_passed():
             raise TimeBudgetReached
         loss_dict = super().update()
         loss_dict.update(self.calm_update())

@@ -64,21 +64,23 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
         runner.load(str(ckpt), map_location=env.device)
         runner.current_learning_iteration += 1
         print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})")
-    config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg}
-    tmp = run_dir / "config.json.tmp"
-    tmp.write_text(json.dumps(config, indent=2, default=str))
-    os.replace(tmp, run_dir / "config.json")
-    bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not progress)
+    main_rank = runner.gpu_global_rank == 0  # with torchrun, only rank 0 writes configs, logs and checkpoints
+    if main_rank:
+        config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg}
+        tmp = run_dir / "config.json.tmp"
+        tmp.write_text(json.dumps(config, indent=2, default=str))
+        os.replace(tmp, run_dir / "config.json")
+    bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not (progress and main_rank))
     runner.alg.progress = bar
     runner.alg.deadline = None if max_seconds is None else time.time() + max_seconds
     try:
         runner.learn(iterations, init_at_random_ep_len=ckpt is None)
-    except TimeBudgetReached:
+    except TimeBudgetReached:  # every rank reaches its deadline at the same iteration boundary
         it = runner.current_learning_iteration
-        runner.save(str(run_dir / f"model_{it}.pt"))
         if runner.logger.writer is not None:
+            runner.save(str(run_dir / f"model_{it}.pt"))
             runner.logger.stop_logging_writer()
-        print(f"time budget of {max_seconds:.0f} s reached: saved {run_dir / f'model_{it}.pt'}; continue with --resume")
+            print(f"time budget of {max_seconds:.0f} s reached: saved {run_dir / f'model_{it}.pt'}; continue with --resume")
     finally:
         bar.close()
     return runner
