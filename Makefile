@@ -3,7 +3,7 @@ PY ?= python3
 STAMP := .install.stamp
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install assets test bench-sim bench-llc eval-llc render-motion view-motion train-llc train-text help
+.PHONY: install assets test bench-sim bench-llc bench-render eval-llc render-motion view-motion train-llc train-text help
 
 help:
 	@echo "make install | assets | test | bench-sim | bench-llc | view-motion CLIP=name [SIM=1] [OUT=file.gif] | render-motion CLIP=name"
@@ -58,6 +58,10 @@ render-motion: $(STAMP)
 
 bench-llc: $(STAMP)
 	$(PY) -m anyskill.cli bench-llc $(BENCH_LLC_ARGS)
+
+# Images/s of our renderer vs Newton's SensorCamera, and render + CLIP ViT-B/32 encoding (GPU: 256, 1024, 4096 worlds).
+bench-render: $(STAMP)
+	$(PY) -m anyskill.cli bench-render $(BENCH_RENDER_ARGS)
 
 train-text:
 	@echo "make train-text: not implemented yet (issue: high-level policy). Closest working command: make view-motion CLIP=h_amp_humanoid_walk"; exit 2

@@ -185,3 +185,76 @@ def bench_llc(env_cfg, latent_cfg: dict, train_cfg: dict, *, motion_lib, iterati
         "seconds_per_iteration": round(elapsed / iterations, 3),
         "divergence_resets": env.env.divergence_total(),
     }
+
+
+def _timed(fn, device: str, repeats: int, warmup: int) -> float:
+    """Seconds per call of ``fn`` after ``warmup`` calls, the device synchronised around the timing."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    _sync(device)
+    return (time.perf_counter() - t0) / repeats
+
+
+def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int = 10, warmup: int = 3,
+                       device: str | None = None, clip_model: str | None = "ViT-B-32", newton_camera: bool = True) -> dict:
+    """Images/s on one scene, in one process: our batched renderer, Newton's ``SensorCamera`` (one light,
+    no shadows, colour only, with its BVH refit per frame), and render + CLIP image encoding (bf16 on GPU;
+    weights are random: the speed does not depend on them) vs the encoder alone."""
+    import math
+
+    from .render import BatchRenderer, CameraConfig, ShadingConfig
+    from .sim import HumanoidSim
+
+    device = resolve_device(device)
+    encoder = None
+    if clip_model:
+        import open_clip
+
+        from .rewards.clip_scorer import ClipScorer
+
+        model = open_clip.create_model(clip_model, device=device)
+        encoder = ClipScorer(model, open_clip.get_tokenizer(clip_model), device=str(wp.device_to_torch(device)), name=f"{clip_model} (random weights)")
+    results = []
+    for n in world_counts:
+        sim = HumanoidSim(SimConfig(num_worlds=n, device=device))
+        yaw = torch.linspace(0.0, 2.0 * math.pi, n + 1, device=wp.device_to_torch(device))[:n]
+        rot = torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
+        zeros3 = torch.zeros(n, 3, device=yaw.device)
+        root = zeros3.clone()
+        root[:, 2] = 0.89
+        sim.set_joint_state(torch.arange(n, device=yaw.device), root, rot, zeros3, zeros3, torch.zeros(n, 28, device=yaw.device),
+                            torch.zeros(n, 28, device=yaw.device))
+        row = {"num_worlds": n}
+        for name, shadows in (("ours_shadows", True), ("ours_no_shadows", False)):
+            r = BatchRenderer(sim, CameraConfig(width=size, height=size), ShadingConfig(shadows=shadows))
+            row[f"{name}_images_per_s"] = round(n / _timed(r.render, device, repeats, warmup))
+        if newton_camera:
+            from newton.sensors import SensorCamera
+
+            cam = SensorCamera(sim.model)
+            cam.create_default_light(enable_shadows=False)
+            rays = SensorCamera.compute_camera_rays_pinhole(size, size, camera_fov=math.radians(r.camera.fov_deg), device=device)
+            poses = wp.from_torch(r.camera_pose.contiguous(), dtype=wp.transformf)
+            color = cam.allocate_image_color(n, size, size)
+
+            def newton_render():
+                sim.model.bvh_refit_shapes(sim.state_0)
+                cam.update(sim.state_0, poses, rays, color_image=color)
+
+            row["newton_camera_images_per_s"] = round(n / _timed(newton_render, device, repeats, warmup))
+            row["ours_over_newton"] = round(row["ours_no_shadows_images_per_s"] / row["newton_camera_images_per_s"], 3)
+        if encoder is not None:
+            images = r.render().clone()
+            row["encode_only_frames_per_s"] = round(n / _timed(lambda: encoder.encode_images(images), device, repeats, warmup))
+            row["render_and_encode_frames_per_s"] = round(n / _timed(lambda: encoder.encode_images(r.render()), device, repeats, warmup))
+            row["render_and_encode_over_encode"] = round(row["render_and_encode_frames_per_s"] / row["encode_only_frames_per_s"], 3)
+        print(json.dumps(row), flush=True)
+        results.append(row)
+        del sim
+    name = wp.get_device(device).name if device != "cpu" else "cpu"
+    return {"benchmark": "render", "device": device, "device_name": name, "size": size, "repeats": repeats,
+            "clip_model": clip_model, "results": results}

@@ -100,6 +100,17 @@ def _simulate_tracking(lib, frames):
     return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
 
 
+def _cmd_bench_render(args) -> None:
+    from .bench import bench_render_suite
+
+    worlds = args.worlds or ([256, 1024, 4096] if _has_cuda(args.device) else [4])
+    result = bench_render_suite(worlds, size=args.size, repeats=args.repeats, warmup=args.warmup, device=args.device,
+                                clip_model=None if args.no_clip else args.clip_model, newton_camera=not args.no_newton)
+    print(json.dumps(result, indent=2))
+    if args.out:
+        _write_json_atomic(result, args.out)
+
+
 def _cmd_bench_llc(args) -> None:
     from .bench import bench_llc
     from .motion import MotionLib
@@ -216,6 +227,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_bench_pd)
+
+    p = sub.add_parser("bench-render", help="images/s: our renderer vs Newton's SensorCamera, and render + CLIP encode")
+    p.add_argument("--worlds", type=int, nargs="*", help="default: 256 1024 4096 on GPU, 4 on CPU")
+    p.add_argument("--size", type=int, default=224)
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--device", default=None)
+    p.add_argument("--clip-model", default="ViT-B-32")
+    p.add_argument("--no-clip", action="store_true")
+    p.add_argument("--no-newton", action="store_true")
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=_cmd_bench_render)
 
     p = sub.add_parser("bench-llc", help="CALM LLC training samples/s (everything included) as JSON")
     p.add_argument("--device", default=None)
