@@ -39,7 +39,7 @@ class PoseQuantities:
     pelvis_z: Tensor
     head_z: Tensor
     lean_forward: Tensor  # pitch of pelvis->head from vertical, + forward [rad]
-    lean_left: Tensor  # roll of pelvis->head from vertical, + to the left [rad]
+    lean_left: Tensor  # angle of pelvis->head out of the sagittal plane, + to the left [rad]
     tilt: Tensor  # angle of pelvis->head from vertical [rad]
     elbow: Tensor  # (N, 2) inner elbow angle, right then left [rad] (pi = straight)
     knee: Tensor  # (N, 2) inner knee angle, right then left [rad]
@@ -72,10 +72,11 @@ def pose_quantities(body_pos: Tensor, root_lin_vel: Tensor | None = None, root_a
     pos = to_heading(p - origin[:, None])
     up = pos[:, idx["head"]] - pos[:, idx["pelvis"]]
     lean_forward = torch.atan2(up[:, 0], up[:, 2])
-    lean_left = torch.atan2(up[:, 1], up[:, 2])
+    lean_left = torch.asin((up[:, 1] / up.norm(dim=-1).clamp_min(1e-8)).clamp(-1.0, 1.0))  # out of the sagittal plane
     tilt = torch.acos((up[:, 2] / up.norm(dim=-1).clamp_min(1e-8)).clamp(-1.0, 1.0))
     g = lambda names: [idx[n] for n in names]  # noqa: E731
-    ua, la, hd = g(("right_upper_arm", "left_upper_arm")), g(("right_lower_arm", "left_lower_arm")), g(("right_hand", "left_hand"))
+    ua, la = g(("right_upper_arm", "left_upper_arm")), g(("right_lower_arm", "left_lower_arm"))
+    hd = g(("right_hand", "left_hand"))
     th, sh, ft = g(("right_thigh", "left_thigh")), g(("right_shin", "left_shin")), g(("right_foot", "left_foot"))
     n = p.shape[0]
     has_vel = torch.ones(n, dtype=p.dtype, device=p.device) if root_lin_vel is not None else p.new_zeros(n)
@@ -99,11 +100,14 @@ def _lt(x: Tensor, thr: float, scale: float) -> Tensor:
 
 @dataclass(frozen=True)
 class Phrase:
-    """One posecode: its text, its weight in the agent feature, and its activation (N,) in [0, 1]."""
+    """One posecode: its texts (a canonical description, then synonyms), its weight in the agent feature,
+    and its activation rule, (PoseQuantities) -> (N,) in [0, 1]. The posecode's embedding is the
+    normalised mean of its texts' embeddings, so no single wording decides what it matches."""
 
-    text: str
+    texts: tuple[str, ...]
     weight: float
     rule: Callable[[PoseQuantities], Tensor]
+    direction: str | None = None  # "left" / "right" / "forward" / "backward", matched to the text's direction words
 
 
 R, L = 0, 1  # side index in the (N, 2) quantities
@@ -147,9 +151,9 @@ def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _kick(q: PoseQuantities, side: str) -> Tensor:
-    high = _gt(_z(q, f"{side}_foot"), 0.55, 0.06)
-    front = _gt(_x(q, f"{side}_foot"), 0.30, 0.06)
-    return high * front
+    other = "left" if side == "right" else "right"
+    high = _gt(_z(q, f"{side}_foot"), 0.55, 0.06)  # a foot this high is a kick, whatever its direction
+    return high * _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.3, 0.05)
 
 
 def _knee_up(q: PoseQuantities, side: str) -> Tensor:
@@ -163,7 +167,9 @@ def _upright(q: PoseQuantities) -> Tensor:
 
 def _squat(q: PoseQuantities) -> Tensor:
     bent = _lt(q.knee.max(dim=1).values, 115 * DEG, 8 * DEG)
-    return bent * _lt(q.pelvis_z, 0.62, 0.04) * _lt(q.tilt, 55 * DEG, 8 * DEG) * _gt(q.pelvis_z, 0.25, 0.04)
+    knees_off_floor = _gt(torch.minimum(_z(q, "right_shin"), _z(q, "left_shin")), 0.15, 0.03)
+    low = _lt(q.pelvis_z, 0.62, 0.04) * _gt(q.pelvis_z, 0.25, 0.04)
+    return bent * knees_off_floor * low * _lt(q.tilt, 55 * DEG, 8 * DEG)
 
 
 def _lying(q: PoseQuantities) -> Tensor:
@@ -171,9 +177,9 @@ def _lying(q: PoseQuantities) -> Tensor:
 
 
 def _on_all_fours(q: PoseQuantities) -> Tensor:
-    hands_low = _lt(torch.maximum(_z(q, "right_hand"), _z(q, "left_hand")), 0.22, 0.04)
-    knees_low = _lt(torch.minimum(_z(q, "right_shin"), _z(q, "left_shin")), 0.22, 0.04)
-    return _gt(q.tilt, 50 * DEG, 6 * DEG) * hands_low * knees_low * _gt(q.pelvis_z, 0.25, 0.04)
+    hr, hl = _z(q, "right_hand"), _z(q, "left_hand")
+    hands_low = _lt(torch.minimum(hr, hl), 0.2, 0.04) * _lt(torch.maximum(hr, hl), 0.4, 0.05)  # one may be mid-step
+    return _gt(q.tilt, 50 * DEG, 6 * DEG) * hands_low * _gt(q.pelvis_z, 0.25, 0.04) * _lt(q.pelvis_z, 0.65, 0.04)
 
 
 def _speed(q: PoseQuantities) -> Tensor:
@@ -185,90 +191,158 @@ def _airborne(q: PoseQuantities) -> Tensor:
     return _gt(low_foot, 0.24, 0.03) * _gt(q.pelvis_z, 0.6, 0.05)
 
 
+def _hands_min_z(q: PoseQuantities) -> Tensor:
+    return torch.minimum(_z(q, "right_hand"), _z(q, "left_hand"))
+
+
+def _hands_max_z(q: PoseQuantities) -> Tensor:
+    return torch.maximum(_z(q, "right_hand"), _z(q, "left_hand"))
+
+
+def _hands_together(q: PoseQuantities) -> Tensor:
+    gap = (q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1)
+    return _lt(gap, 0.18, 0.03) * _gt(_hands_min_z(q) - q.pelvis_z, 0.0, 0.05)
+
+
+def _fists_up(q: PoseQuantities) -> Tensor:
+    bent = _lt(q.elbow.max(dim=1).values, 80 * DEG, 8 * DEG)
+    return bent * _gt(_hands_min_z(q) - q.head_z, -0.2, 0.04) * _upright(q)
+
+
+def _arms_down(q: PoseQuantities) -> Tensor:
+    straight = _gt(q.elbow.min(dim=1).values, 140 * DEG, 10 * DEG)
+    return _lt(_hands_max_z(q) - q.pelvis_z, 0.05, 0.04) * straight * _upright(q)
+
+
+def _kneel(q: PoseQuantities) -> Tensor:
+    knee_down = _lt(torch.minimum(_z(q, "right_shin"), _z(q, "left_shin")), 0.15, 0.03)
+    return knee_down * _lt(q.tilt, 45 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.25, 0.04)
+
+
+def _sit(q: PoseQuantities) -> Tensor:
+    return _lt(q.pelvis_z, 0.3, 0.04) * _lt(q.tilt, 50 * DEG, 6 * DEG) * _gt(q.head_z, 0.45, 0.04)
+
+
+def _plank(q: PoseQuantities) -> Tensor:
+    legs_straight = _gt(q.knee.min(dim=1).values, 145 * DEG, 8 * DEG)
+    hands_down = _lt(_hands_min_z(q), 0.15, 0.03)
+    return _gt(q.tilt, 65 * DEG, 6 * DEG) * hands_down * legs_straight * _lt(q.pelvis_z, 0.6, 0.05)
+
+
+def _lean_forward(q: PoseQuantities) -> Tensor:
+    lean = _gt(q.lean_forward, 20 * DEG, 4 * DEG) * _lt(q.lean_forward, 50 * DEG, 4 * DEG)
+    return lean * _gt(q.pelvis_z, 0.55, 0.04)
+
+
+def _bend_over(q: PoseQuantities) -> Tensor:
+    return _gt(q.lean_forward, 60 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04) * _gt(q.head_z, 0.3, 0.05)
+
+
+def _lean_back(q: PoseQuantities) -> Tensor:
+    return _lt(q.lean_forward, -15 * DEG, 4 * DEG) * _gt(q.pelvis_z, 0.4, 0.04)
+
+
+def _lean_side(q: PoseQuantities, side: str) -> Tensor:
+    roll = q.lean_left if side == "left" else -q.lean_left
+    return _gt(roll, 18 * DEG, 4 * DEG) * _gt(q.pelvis_z, 0.5, 0.04)
+
+
+def _still(q: PoseQuantities) -> Tensor:
+    return q.has_vel * _lt(_speed(q), 0.25, 0.05) * _lt(q.yaw_rate.abs(), 1.0, 0.2) * _gt(q.pelvis_z, 0.6, 0.04)
+
+
+def _walk_forward(q: PoseQuantities) -> Tensor:
+    return _gt(q.vel[:, 0], 0.45, 0.08) * _lt(_speed(q), 2.0, 0.15) * _gt(q.pelvis_z, 0.6, 0.04)
+
+
+def _sideways(q: PoseQuantities) -> Tensor:
+    return _gt(q.vel[:, 1].abs(), 0.5, 0.08) * _lt(q.vel[:, 0].abs(), 0.4, 0.08)
+
+
 def _default_phrases() -> list[Phrase]:
+    """The shipped vocabulary: (texts, weight, rule[, direction]); thresholds in m, rad, m/s, rad/s."""
     both_up = lambda q: _hand_above_head(q, "right") * _hand_above_head(q, "left")  # noqa: E731
     one_up = lambda q, a, b: _hand_above_head(q, a) * (1 - _hand_above_head(q, b))  # noqa: E731
-    ph = [
-        Phrase("a person", 0.15, lambda q: torch.ones_like(q.pelvis_z)),
+    return [
+        Phrase(("a person",), 0.15, lambda q: torch.ones_like(q.pelvis_z)),
         # arms
-        Phrase("both arms raised high above the head", 1.5, both_up),
-        Phrase("the right arm raised up above the head", 1.5, lambda q: one_up(q, "right", "left")),
-        Phrase("the left arm raised up above the head", 1.5, lambda q: one_up(q, "left", "right")),
-        Phrase("both arms stretched out sideways at shoulder height", 1.5,
+        Phrase(("raising both arms above the head", "both hands up high", "arms lifted overhead"), 1.5, both_up),
+        Phrase(("raising the right arm above the head", "right hand up high"), 1.5,
+               lambda q: one_up(q, "right", "left"), direction="right"),
+        Phrase(("raising the left arm above the head", "left hand up high"), 1.5,
+               lambda q: one_up(q, "left", "right"), direction="left"),
+        Phrase(("arms stretched out to the sides", "arms spread wide in a T pose", "arms held out horizontally"), 1.5,
                lambda q: _arm_out(q, "right") * _arm_out(q, "left")),
-        Phrase("the right arm stretched out straight forward", 1.0, lambda q: _arm_forward(q, "right")),
-        Phrase("the left arm stretched out straight forward", 1.0, lambda q: _arm_forward(q, "left")),
-        Phrase("the hands held together", 0.8,
-               lambda q: _lt((q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1), 0.18, 0.03)
-               * _gt(torch.minimum(_z(q, "right_hand"), _z(q, "left_hand")) - q.pelvis_z, 0.0, 0.05)),
-        Phrase("both elbows tightly bent with fists near the face", 0.8,
-               lambda q: _lt(q.elbow.max(dim=1).values, 80 * DEG, 8 * DEG)
-               * _gt(torch.minimum(_z(q, "right_hand"), _z(q, "left_hand")) - q.head_z, -0.2, 0.04) * _upright(q)),
-        Phrase("arms hanging relaxed at the sides", 0.4,
-               lambda q: _lt(torch.maximum(_z(q, "right_hand"), _z(q, "left_hand")) - q.pelvis_z, 0.05, 0.04)
-               * _gt(q.elbow.min(dim=1).values, 140 * DEG, 10 * DEG) * _upright(q)),
-        Phrase("hands touching the floor", 1.0,
-               lambda q: _lt(torch.minimum(_z(q, "right_hand"), _z(q, "left_hand")), 0.15, 0.03)),
+        Phrase(("reaching straight forward with the right arm", "right arm extended in front"), 1.0,
+               lambda q: _arm_forward(q, "right"), direction="right"),
+        Phrase(("reaching straight forward with the left arm", "left arm extended in front"), 1.0,
+               lambda q: _arm_forward(q, "left"), direction="left"),
+        Phrase(("hands clasped together", "holding both hands together"), 0.8, _hands_together),
+        Phrase(("fists raised near the face with the elbows bent", "guarding the face with both fists"), 0.8,
+               _fists_up),
+        Phrase(("arms relaxed at the sides", "arms down by the sides"), 0.4, _arms_down),
+        Phrase(("hands touching the floor", "hands on the ground"), 1.0, lambda q: _lt(_hands_min_z(q), 0.15, 0.03)),
         # legs
-        Phrase("squatting low with the knees deeply bent", 1.5, _squat),
-        Phrase("kneeling with the knees on the floor", 1.2,
-               lambda q: _lt(torch.minimum(_z(q, "right_shin"), _z(q, "left_shin")), 0.15, 0.03)
-               * _lt(q.tilt, 45 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.25, 0.04)),
-        Phrase("sitting on the floor", 1.5,
-               lambda q: _lt(q.pelvis_z, 0.3, 0.04) * _lt(q.tilt, 50 * DEG, 6 * DEG) * _gt(q.head_z, 0.45, 0.04)),
-        Phrase("both feet off the ground in the air", 1.5, _airborne),
-        Phrase("standing on the left foot with the right foot lifted", 1.0, lambda q: _foot_lifted(q, "right")),
-        Phrase("standing on the right foot with the left foot lifted", 1.0, lambda q: _foot_lifted(q, "left")),
-        Phrase("the right leg swung high in front in a kick", 1.5, lambda q: _kick(q, "right")),
-        Phrase("the left leg swung high in front in a kick", 1.5, lambda q: _kick(q, "left")),
-        Phrase("the right knee pulled up to hip height", 1.0, lambda q: _knee_up(q, "right")),
-        Phrase("the left knee pulled up to hip height", 1.0, lambda q: _knee_up(q, "left")),
-        Phrase("the feet set wide apart", 0.7,
+        Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat),
+        Phrase(("kneeling on the floor", "on one or both knees"), 1.2, _kneel),
+        Phrase(("sitting on the floor", "seated on the ground"), 1.5, _sit),
+        Phrase(("jumping with both feet off the ground", "in the air mid-jump", "hopping up"), 1.5, _airborne),
+        Phrase(("standing on the left leg", "balancing on one leg with the right foot raised"), 1.0,
+               lambda q: _foot_lifted(q, "right")),
+        Phrase(("standing on the right leg", "balancing on one leg with the left foot raised"), 1.0,
+               lambda q: _foot_lifted(q, "left")),
+        Phrase(("kicking with the right leg", "right foot kicked up high"), 1.5, lambda q: _kick(q, "right"),
+               direction="right"),
+        Phrase(("kicking with the left leg", "left foot kicked up high"), 1.5, lambda q: _kick(q, "left"),
+               direction="left"),
+        Phrase(("lifting the right knee high", "right knee raised"), 1.0, lambda q: _knee_up(q, "right"),
+               direction="right"),
+        Phrase(("lifting the left knee high", "left knee raised"), 1.0, lambda q: _knee_up(q, "left"),
+               direction="left"),
+        Phrase(("standing with the feet wide apart", "legs spread apart"), 0.7,
                lambda q: _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05) * _upright(q)),
-        Phrase("a long stride with one foot far ahead of the other", 0.7,
+        Phrase(("taking a long stride", "one foot far in front of the other"), 0.7,
                lambda q: _gt((_x(q, "left_foot") - _x(q, "right_foot")).abs(), 0.7, 0.05)),
         # torso
-        Phrase("the upper body leaning slightly forward", 0.8,
-               lambda q: _gt(q.lean_forward, 20 * DEG, 4 * DEG) * _lt(q.lean_forward, 50 * DEG, 4 * DEG)
-               * _gt(q.pelvis_z, 0.55, 0.04)),
-        Phrase("bent over at the waist with the back horizontal", 1.5,
-               lambda q: _gt(q.lean_forward, 60 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)
-               * _gt(q.head_z, 0.3, 0.05)),
-        Phrase("the upper body arched backward", 1.2, lambda q: _lt(q.lean_forward, -15 * DEG, 4 * DEG)
-               * _gt(q.pelvis_z, 0.4, 0.04)),
-        Phrase("the upper body tilted sideways to the left", 0.8, lambda q: _gt(q.lean_left, 18 * DEG, 4 * DEG)
-               * _gt(q.pelvis_z, 0.5, 0.04)),
-        Phrase("the upper body tilted sideways to the right", 0.8, lambda q: _lt(q.lean_left, -18 * DEG, 4 * DEG)
-               * _gt(q.pelvis_z, 0.5, 0.04)),
-        Phrase("standing up straight", 0.4, lambda q: _upright(q) * _gt(q.pelvis_z, 0.78, 0.03)),
+        Phrase(("leaning forward", "upper body tilted forward"), 0.8, _lean_forward, direction="forward"),
+        Phrase(("bending over at the waist", "bowing deeply with the back horizontal", "bending forward"), 1.5,
+               _bend_over, direction="forward"),
+        Phrase(("leaning back with the back arched", "bending backward"), 1.2, _lean_back, direction="backward"),
+        Phrase(("leaning to the left side", "upper body tilted to the left"), 0.8, lambda q: _lean_side(q, "left"),
+               direction="left"),
+        Phrase(("leaning to the right side", "upper body tilted to the right"), 0.8, lambda q: _lean_side(q, "right"),
+               direction="right"),
+        Phrase(("standing up straight", "upright posture"), 0.4, lambda q: _upright(q) * _gt(q.pelvis_z, 0.78, 0.03)),
+        Phrase(("in a push-up position", "body held straight and level on the hands"), 1.5, _plank),
         # whole body
-        Phrase("lying down flat on the floor", 2.0, _lying),
-        Phrase("on all fours with hands and knees on the ground", 1.5, _on_all_fours),
-        Phrase("upside down with the head below the hips", 1.5,
+        Phrase(("lying on the floor", "lying down flat on the ground"), 2.0, _lying),
+        Phrase(("on hands and knees", "on all fours", "crawling position"), 1.5, _on_all_fours),
+        Phrase(("upside down with the head below the hips", "inverted with the legs up"), 1.5,
                lambda q: _gt(q.pelvis_z - q.head_z, 0.2, 0.04)),
         # locomotion (zero where no velocity was given)
-        Phrase("standing in place", 0.4, lambda q: q.has_vel * _lt(_speed(q), 0.25, 0.05) * _lt(q.yaw_rate.abs(), 1.0, 0.2)
-               * _gt(q.pelvis_z, 0.6, 0.04)),
-        Phrase("walking forward", 1.2, lambda q: _gt(q.vel[:, 0], 0.45, 0.08) * _lt(_speed(q), 2.0, 0.15)
-               * _gt(q.pelvis_z, 0.6, 0.04)),
-        Phrase("running fast", 1.5, lambda q: _gt(_speed(q), 2.2, 0.15)),
-        Phrase("moving backward", 1.2, lambda q: _lt(q.vel[:, 0], -0.45, 0.08)),
-        Phrase("moving sideways", 1.0, lambda q: _gt(q.vel[:, 1].abs(), 0.5, 0.08) * _lt(q.vel[:, 0].abs(), 0.4, 0.08)),
-        Phrase("turning to the left", 1.0, lambda q: _gt(q.yaw_rate, 1.5, 0.25)),
-        Phrase("turning to the right", 1.0, lambda q: _lt(q.yaw_rate, -1.5, 0.25)),
-        Phrase("springing upward", 1.0, lambda q: _gt(q.vel[:, 2], 0.9, 0.1)),
-        Phrase("moving low along the ground", 1.0,
+        Phrase(("standing still", "staying in place"), 0.4, _still),
+        Phrase(("walking forward", "stepping ahead"), 1.2, _walk_forward, direction="forward"),
+        Phrase(("running fast", "sprinting"), 1.5, lambda q: _gt(_speed(q), 2.2, 0.15)),
+        Phrase(("moving backward", "walking backwards", "stepping back"), 1.2, lambda q: _lt(q.vel[:, 0], -0.45, 0.08),
+               direction="backward"),
+        Phrase(("moving sideways", "stepping to the side"), 1.0, _sideways),
+        Phrase(("turning to the left", "rotating to the left"), 0.7, lambda q: _gt(q.yaw_rate, 1.5, 0.25),
+               direction="left"),
+        Phrase(("turning to the right", "rotating to the right"), 0.7, lambda q: _lt(q.yaw_rate, -1.5, 0.25),
+               direction="right"),
+        Phrase(("jumping upward", "taking off upward"), 1.0, lambda q: _gt(q.vel[:, 2], 0.9, 0.1)),
+        Phrase(("moving low along the ground", "creeping forward low to the floor"), 1.0,
                lambda q: _gt(_speed(q), 0.3, 0.06) * _lt(q.pelvis_z, 0.55, 0.04)),
     ]
-    return ph
 
 
 class PoseCaptioner:
     """Fixed vocabulary of :class:`Phrase` posecodes; ``activations`` maps states to (N, P) in [0, 1].
 
-    ``phrases``: texts (P,) in activation-column order; ``weights``: (P,) float32, each phrase's
-    weight in the agent feature (specific postures weigh more than generic ones such as
-    "standing up straight"). ``body_names``: the body order of ``body_pos`` (default the asset's).
+    ``phrases``: canonical texts (P,) in activation-column order; ``phrase_texts``: all texts of
+    each; ``weights``: (P,) float32, each phrase's weight in the agent feature (specific postures
+    weigh more than generic ones such as "standing up straight"); ``directions``: (P,) direction
+    tags or None. ``body_names``: the body order of ``body_pos`` (default the asset's).
     """
 
     def __init__(self, phrases: Sequence[Phrase] | None = None, body_names: Sequence[str] = BODY_NAMES):
@@ -278,8 +352,10 @@ class PoseCaptioner:
         if missing:
             raise ValueError(f"body_names lacks {sorted(missing)}")
         self._perm = [self.body_names.index(n) for n in BODY_NAMES]
-        self.phrases: list[str] = [p.text for p in self._phrases]
+        self.phrases: list[str] = [p.texts[0] for p in self._phrases]
+        self.phrase_texts: list[tuple[str, ...]] = [tuple(p.texts) for p in self._phrases]
         self.weights = torch.tensor([p.weight for p in self._phrases], dtype=torch.float32)
+        self.directions: list[str | None] = [p.direction for p in self._phrases]
 
     @property
     def num_phrases(self) -> int:
@@ -302,6 +378,6 @@ class PoseCaptioner:
 
     def caption(self, body_pos: Tensor, body_rot: Tensor | None = None, root_lin_vel: Tensor | None = None,
                 root_ang_vel: Tensor | None = None, threshold: float = 0.5) -> list[list[str]]:  # fmt: skip
-        """Readable captions: per world, the phrases with activation > ``threshold`` (for inspection, not the hot path)."""
+        """Per world, the phrases with activation > ``threshold`` (for reading, not the hot path)."""
         act = self.activations(body_pos, body_rot, root_lin_vel, root_ang_vel) > threshold
         return [[self.phrases[j] for j in row.nonzero().flatten().tolist()] for row in act]
