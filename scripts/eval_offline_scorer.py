@@ -17,12 +17,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from anyskill.motion import MotionLib
-from anyskill.rewards.offline_scorer import OfflineScorer, evaluate_devset, load_devset
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
+
+from anyskill.motion import MotionLib  # noqa: E402
+from anyskill.rewards.offline_scorer import OfflineScorer, evaluate_devset, load_devset  # noqa: E402
 
 
 def _spearman(a: torch.Tensor, b: torch.Tensor) -> float:
