@@ -64,5 +64,9 @@ bench-llc: $(STAMP)
 bench-render: $(STAMP)
 	$(PY) -m anyskill.cli bench-render $(BENCH_RENDER_ARGS)
 
-train-text:
-	@echo "make train-text: not implemented yet (issue: high-level policy). Closest working command: make view-motion CLIP=h_amp_humanoid_walk"; exit 2
+# One instruction -> a trained high-level policy (needs the exported LLC, models/llc_default.pt, not shipped yet).
+TEXT ?=
+TEXT_ARGS ?=
+train-text: $(STAMP)
+	@test -n "$(TEXT)" || { echo 'make train-text TEXT="raise both arms"'; exit 2; }
+	$(PY) -m anyskill.cli train-text "$(TEXT)" $(TEXT_ARGS)

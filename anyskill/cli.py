@@ -100,6 +100,55 @@ def _simulate_tracking(lib, frames):
     return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
 
 
+DEFAULT_LLC = "models/llc_default.pt"
+
+
+def _slug(text: str) -> str:
+    keep = "".join(c if c.isalnum() else "_" for c in text.lower()).strip("_")
+    return "_".join(w for w in keep.split("_") if w)[:60] or "text"
+
+
+def _cmd_train_text(args) -> None:
+    from .envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
+    from .learning.frozen_llc import FrozenLLC
+    from .learning.train_text import evaluate_text_policy, make_hlc_train_cfg, train_text
+    from .paths import REPO_ROOT
+    from .render import BatchRenderer
+    from .rewards.select import build_scorer
+    from .rewards.variants import make_text_reward
+    from .sim import SimConfig, resolve_device
+
+    text = args.text.strip()
+    if not text:
+        raise ValueError("TEXT is empty: say what the humanoid should do, e.g. TEXT=\"raise both arms\"")
+    device = resolve_device(args.device)
+    llc_path = Path(args.llc) if args.llc else REPO_ROOT / DEFAULT_LLC
+    if not llc_path.is_file():
+        raise FileNotFoundError(f"no LLC at {llc_path}: train one (make train-llc) and export it "
+                                f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
+    llc = FrozenLLC(llc_path, device=wp_torch_device(device))
+    num_envs = args.num_envs or (1024 if device.startswith("cuda") else 4)
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=num_envs, device=device), reset_mode="default"))
+    renderer = BatchRenderer(base.sim)
+    scorer, scorer_name = build_scorer(args.scorer, renderer=renderer, device=str(wp_torch_device(device)),
+                                       clip_checkpoint=args.clip_checkpoint)
+    reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if args.reward == "projection" else {}
+    env = HLCEnv(base, llc, scorer, text, HLCConfig(early_termination=not args.no_early_termination),
+                 text_reward=make_text_reward(args.reward, **reward_kwargs))
+    run_dir = Path(args.run_dir or f"runs/text/{_slug(text)}")
+    print(f"train-text {text!r}: {num_envs} worlds on {device}, scorer: {scorer_name}, LLC: {llc_path}")
+    runner = train_text(env, make_hlc_train_cfg(), run_dir, iterations=args.iterations)
+    scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
+    print(json.dumps(scores, indent=2))
+    print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+
+
+def wp_torch_device(device: str) -> str:
+    import warp as wp
+
+    return str(wp.device_to_torch(device))
+
+
 def _cmd_bench_render(args) -> None:
     from .bench import bench_render_suite
 
@@ -227,6 +276,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_bench_pd)
+
+    p = sub.add_parser("train-text", help="train a high-level policy for one instruction on the frozen LLC")
+    p.add_argument("text", help='the instruction, e.g. "raise both arms"')
+    p.add_argument("--llc", default=None, help=f"exported LLC (default: {DEFAULT_LLC})")
+    p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"),
+                   help="auto: CLIP if its weights are at hand, else the offline scorer")
+    p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")
+    p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus"))
+    p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")
+    p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 4 on CPU)")
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")
+    p.add_argument("--device", default=None)
+    p.set_defaults(func=_cmd_train_text)
 
     p = sub.add_parser("bench-render", help="images/s: our renderer vs Newton's SensorCamera, and render + CLIP encode")
     p.add_argument("--worlds", type=int, nargs="*", help="default: 256 1024 4096 on GPU, 4 on CPU")

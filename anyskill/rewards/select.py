@@ -1,0 +1,37 @@
+"""Pick the text-vs-humanoid scorer: CLIP where its weights are at hand, else the offline scorer.
+
+``auto`` (the default of ``train-text``) uses CLIP when a checkpoint file is given or the hub
+weights are already cached locally, and otherwise, or if loading fails, says so in one line and
+uses the offline scorer. ``clip`` and ``offline`` use exactly that model or fail with its reason.
+"""
+
+from __future__ import annotations
+
+__all__ = ["SCORER_KINDS", "build_scorer"]
+
+SCORER_KINDS = ("auto", "clip", "offline")
+
+
+def build_scorer(kind: str = "auto", *, renderer=None, device: str = "cpu", clip_checkpoint: str | None = None,
+                 clip_model: str | None = None, clip_pretrained: str | None = None, log=print):
+    """(scorer, name): a scorer with ``agent_features(env)`` and ``text_features(texts)``, and what it is."""
+    from .clip_scorer import DEFAULT_MODEL, DEFAULT_PRETRAINED, ClipScorer, ClipUnavailable, clip_weights_cached, load_clip
+
+    if kind not in SCORER_KINDS:
+        raise ValueError(f"scorer must be one of {SCORER_KINDS}, got {kind!r}")
+    model, tag = clip_model or DEFAULT_MODEL, clip_pretrained or DEFAULT_PRETRAINED
+    if kind == "clip" or (kind == "auto" and (clip_checkpoint or clip_weights_cached(model, tag))):
+        try:
+            net, tokenizer = load_clip(model, tag, clip_checkpoint, device=device)
+            name = f"open_clip {model} {clip_checkpoint or tag}"
+            return ClipScorer(net, tokenizer, renderer, device=device, name=name), name
+        except ClipUnavailable as exc:
+            if kind == "clip":
+                raise
+            log(f"{exc}; using the offline scorer")
+    elif kind == "auto":
+        log(f"CLIP {model} weights ({tag}) are not cached here and no --clip-checkpoint was given; using the offline scorer")
+    from .offline_scorer import OfflineScorer
+
+    scorer = OfflineScorer(device=device)
+    return scorer, "offline pose-caption scorer (MiniLM all-MiniLM-L6-v2)"
