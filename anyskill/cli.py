@@ -137,7 +137,11 @@ def _cmd_train_text(args) -> None:
                  text_reward=make_text_reward(args.reward, **reward_kwargs))
     run_dir = Path(args.run_dir or f"runs/text/{_slug(text)}")
     print(f"train-text {text!r}: {num_envs} worlds on {device}, scorer: {scorer_name}, LLC: {llc_path}")
-    runner = train_text(env, make_hlc_train_cfg(), run_dir, iterations=args.iterations)
+    warmup = None
+    if args.projection:
+        warmup = args.projection_warmup or max(1, args.iterations // 5)
+    runner = train_text(env, make_hlc_train_cfg(), run_dir, iterations=args.iterations, projection_warmup=warmup,
+                        projection_check_every=args.projection_check_every)
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
@@ -285,6 +289,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")
     p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus"))
     p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")
+    p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
+    p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
+    p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 4 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")

@@ -145,4 +145,7 @@ class HLCEnv(VecEnv):
         self.drop_count[done] = 0
         self.similarity.copy_(sim)
         extras = {"time_outs": timeout, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
+        drift = getattr(self.scorer, "drift_cosine", None)
+        if drift is not None:  # the state projection's agreement with the real scorer, when it was last checked
+            extras["log"]["/projection_drift_cosine"] = torch.tensor(drift, device=self.device)
         return self.get_observations(), reward, done, extras

@@ -41,8 +41,16 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
     }
 
 
-def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True):
-    """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner."""
+def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
+               projection_warmup: int | None = None, projection_check_every: int = 10):
+    """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner.
+
+    With ``projection_warmup`` = k, the first k iterations score with the real scorer while
+    collecting (state, feature) pairs, a state-projection MLP is fitted on them
+    (``projection.pt``, ``projection.json`` in ``run_dir``), and the remaining iterations score
+    with it, calling the real scorer every ``projection_check_every`` steps to log the drift.
+    The env's real scorer is put back at the end, so evaluation measures the same way.
+    """
     from tqdm import tqdm
 
     from ..paths import REPO_ROOT
@@ -61,11 +69,28 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
         return out
 
     runner.alg.update = update_with_progress
+    real_scorer = hlc_env.scorer
     try:
-        runner.learn(iterations, init_at_random_ep_len=True)
+        if projection_warmup:
+            from ..rewards.state_projection import CollectingScorer, ProjectionScorer, fit_state_projection
+
+            warm = min(projection_warmup, iterations)
+            hlc_env.scorer = CollectingScorer(real_scorer)
+            runner.learn(warm, init_at_random_ep_len=True)
+            model, stats = fit_state_projection(*hlc_env.scorer.pairs())
+            torch.save(model.state_dict(), run_dir / "projection.pt")
+            (run_dir / "projection.json").write_text(json.dumps(stats, indent=2) + "\n")
+            print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
+            hlc_env.scorer = ProjectionScorer(model, real_scorer, check_every=projection_check_every)
+            if iterations > warm:
+                runner.current_learning_iteration += 1
+                runner.learn(iterations - warm)
+        else:
+            runner.learn(iterations, init_at_random_ep_len=True)
     finally:
         bar.close()
         runner.alg.update = update
+        hlc_env.scorer = real_scorer
     return runner
 
 

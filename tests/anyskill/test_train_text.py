@@ -78,8 +78,10 @@ class TestCommand:
         llc = export_llc(runner, tmp_path / "llc.pt")
         out = tmp_path / "text"
         main(["train-text", "raise both arms", "--device", "cpu", "--llc", str(llc), "--scorer", "offline",
-              "--num-envs", "2", "--iterations", "1", "--run-dir", str(out)])
+              "--num-envs", "2", "--iterations", "2", "--run-dir", str(out), "--projection", "--projection-warmup", "1",
+              "--projection-check-every", "2"])
         scores = json.loads((out / "scores.json").read_text())
         assert scores["text"] == "raise both arms" and "offline" in scores["scorer"]
-        for name in ("best_episode.gif", "curves.png", "states.npz", "model_0.pt"):
+        for name in ("best_episode.gif", "curves.png", "states.npz", "model_1.pt", "projection.pt"):
             assert (out / name).is_file()
+        assert json.loads((out / "projection.json").read_text())["pairs"] > 0
