@@ -7,28 +7,12 @@ import pytest
 import warp as wp
 
 from anyskill.kernels import observations as ok
+from tests.numpy_quaternions import qaxis, qmul, qrot
 
 DEV = "cpu"
 
 
 # ----------------------------------------------------------------------------- numpy reference (xyzw)
-def qmul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
-def qrot(q, v):
-    qv = np.concatenate([v, [0.0]])
-    conj = np.array([-q[0], -q[1], -q[2], q[3]])
-    return qmul(qmul(q, qv), conj)[:3]
-
-
-def qaxis(axis, angle):
-    return np.concatenate([np.asarray(axis, float) * np.sin(angle / 2), [np.cos(angle / 2)]])
-
-
 def reference_obs(root_pos, root_rot, v, w, dof_pos, dof_vel, body_pos, dof_counts, key_ids):
     x = qrot(root_rot, np.array([1.0, 0, 0]))
     h_inv = qaxis([0, 0, 1], -np.arctan2(x[1], x[0]))

@@ -9,6 +9,7 @@ import pytest
 import warp as wp
 
 from anyskill.kernels import render as rk
+from tests.numpy_quaternions import qmul, qrot
 
 DEV = "cpu"
 SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX = 3, 4, 5, 6, 7
@@ -51,18 +52,6 @@ def ellipsoid_ref(ro, rd, s):
     disc = b * b - a * c
     t = (-b - np.sqrt(np.maximum(disc, 0))) / a
     return np.where((disc >= 0) & (t > 0), t, np.nan), disc / a
-
-
-def qmul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
-def qrot(q, v):
-    qv = np.concatenate([v, [0.0]])
-    return qmul(qmul(q, qv), np.array([-q[0], -q[1], -q[2], q[3]]))[:3]
 
 
 def quat_to_matrix(q):
