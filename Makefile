@@ -3,7 +3,7 @@ PY ?= python3
 STAMP := .install.stamp
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install assets test bench-sim bench-llc bench-render eval-llc render-motion view-motion train-llc train-text help
+.PHONY: install assets test bench-sim bench-llc bench-render eval-llc eval-text render-motion view-motion train-llc train-text help
 
 help:
 	@echo "make install | assets | test | bench-sim | bench-llc | view-motion CLIP=name [SIM=1] [OUT=file.gif] | render-motion CLIP=name"
@@ -70,3 +70,9 @@ TEXT_ARGS ?=
 train-text: $(STAMP)
 	@test -n "$(TEXT)" || { echo 'make train-text TEXT="raise both arms"'; exit 2; }
 	$(PY) -m anyskill.cli train-text "$(TEXT)" $(TEXT_ARGS)
+
+# Re-score a train-text run: make eval-text RUN=runs/text/raise_both_arms
+RUN ?=
+eval-text: $(STAMP)
+	@test -n "$(RUN)" || { echo "make eval-text RUN=runs/text/<instruction>"; exit 2; }
+	$(PY) -m anyskill.cli eval-text $(RUN)

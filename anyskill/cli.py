@@ -108,35 +108,48 @@ def _slug(text: str) -> str:
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
 
 
-def _cmd_train_text(args) -> None:
+def _build_text_run(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
+                    early_termination: bool, num_envs: int | None, device: str | None):
+    """(HLCEnv, renderer, scorer name, LLC path) for one instruction, as train-text and eval-text build them."""
     from .envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
     from .learning.frozen_llc import FrozenLLC
-    from .learning.train_text import evaluate_text_policy, make_hlc_train_cfg, train_text
     from .paths import REPO_ROOT
     from .render import BatchRenderer
     from .rewards.select import build_scorer
     from .rewards.variants import make_text_reward
     from .sim import SimConfig, resolve_device
 
-    text = args.text.strip()
+    text = text.strip()
     if not text:
-        raise ValueError("TEXT is empty: say what the humanoid should do, e.g. TEXT=\"raise both arms\"")
-    device = resolve_device(args.device)
-    llc_path = Path(args.llc) if args.llc else REPO_ROOT / DEFAULT_LLC
+        raise ValueError('TEXT is empty: say what the humanoid should do, e.g. TEXT="raise both arms"')
+    device = resolve_device(device)
+    llc_path = Path(llc) if llc else REPO_ROOT / DEFAULT_LLC
     if not llc_path.is_file():
         raise FileNotFoundError(f"no LLC at {llc_path}: train one (make train-llc) and export it "
                                 f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
-    llc = FrozenLLC(llc_path, device=wp_torch_device(device))
-    num_envs = args.num_envs or (1024 if device.startswith("cuda") else 4)
-    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=num_envs, device=device), reset_mode="default"))
+    frozen = FrozenLLC(llc_path, device=wp_torch_device(device))
+    n = num_envs or (1024 if device.startswith("cuda") else 4)
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=n, device=device), reset_mode="default"))
     renderer = BatchRenderer(base.sim)
-    scorer, scorer_name = build_scorer(args.scorer, renderer=renderer, device=str(wp_torch_device(device)),
-                                       clip_checkpoint=args.clip_checkpoint)
-    reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if args.reward == "projection" else {}
-    env = HLCEnv(base, llc, scorer, text, HLCConfig(early_termination=not args.no_early_termination),
-                 text_reward=make_text_reward(args.reward, **reward_kwargs))
-    run_dir = Path(args.run_dir or f"runs/text/{_slug(text)}")
-    print(f"train-text {text!r}: {num_envs} worlds on {device}, scorer: {scorer_name}, LLC: {llc_path}")
+    scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=wp_torch_device(device), clip_checkpoint=clip_checkpoint)
+    reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
+    env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination),
+                 text_reward=make_text_reward(reward, **reward_kwargs))
+    return env, renderer, scorer_name, llc_path
+
+
+def _cmd_train_text(args) -> None:
+    from .learning.train_text import evaluate_text_policy, make_hlc_train_cfg, train_text
+
+    env, renderer, scorer_name, llc_path = _build_text_run(
+        args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
+        early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device)
+    run_dir = Path(args.run_dir or f"runs/text/{_slug(env.text)}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
+               "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection}
+    _write_json_atomic(run_cfg, run_dir / "text_run.json")
+    print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = None
     if args.projection:
         warmup = args.projection_warmup or max(1, args.iterations // 5)
@@ -145,6 +158,29 @@ def _cmd_train_text(args) -> None:
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+
+
+def _cmd_eval_text(args) -> None:
+    from .learning import AtomicRunner, latest_checkpoint
+    from .learning.train_text import evaluate_text_policy, make_hlc_train_cfg
+
+    run_dir = Path(args.run)
+    cfg_path = run_dir / "text_run.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{cfg_path} not found: {run_dir} is not a train-text run folder")
+    cfg = json.loads(cfg_path.read_text())
+    ckpt = Path(args.checkpoint) if args.checkpoint else latest_checkpoint(run_dir)
+    if ckpt is None:
+        raise FileNotFoundError(f"no model_*.pt in {run_dir}")
+    env, renderer, scorer_name, _ = _build_text_run(
+        cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
+        reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device)
+    runner = AtomicRunner(env, make_hlc_train_cfg(), log_dir=None, device=env.device)
+    runner.load(str(ckpt), map_location=env.device)
+    out = Path(args.out or run_dir / "eval")
+    scores = evaluate_text_policy(runner, out, scorer_name=scorer_name, renderer=renderer)
+    print(json.dumps(scores, indent=2))
+    print(f"re-scored {ckpt} into {out}")
 
 
 def wp_torch_device(device: str) -> str:
@@ -297,6 +333,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")
     p.add_argument("--device", default=None)
     p.set_defaults(func=_cmd_train_text)
+
+    p = sub.add_parser("eval-text", help="re-score a train-text run (its newest checkpoint) into RUN/eval")
+    p.add_argument("run", help="the run folder train-text wrote")
+    p.add_argument("--checkpoint", default=None, help="a model_*.pt (default: the newest in RUN)")
+    p.add_argument("--scorer", default=None, choices=("auto", "clip", "offline"), help="default: the run's")
+    p.add_argument("--clip-checkpoint", default=None)
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", default=None, help="default: RUN/eval")
+    p.set_defaults(func=_cmd_eval_text)
 
     p = sub.add_parser("bench-render", help="images/s: our renderer vs Newton's SensorCamera, and render + CLIP encode")
     p.add_argument("--worlds", type=int, nargs="*", help="default: 256 1024 4096 on GPU, 4 on CPU")

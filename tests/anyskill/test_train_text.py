@@ -85,3 +85,6 @@ class TestCommand:
         for name in ("best_episode.gif", "curves.png", "states.npz", "model_1.pt", "projection.pt"):
             assert (out / name).is_file()
         assert json.loads((out / "projection.json").read_text())["pairs"] > 0
+        main(["eval-text", str(out), "--device", "cpu", "--num-envs", "2"])
+        again = json.loads((out / "eval" / "scores.json").read_text())
+        assert again["text"] == "raise both arms" and (out / "eval" / "best_episode.gif").is_file()
