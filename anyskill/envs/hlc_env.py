@@ -127,6 +127,9 @@ class HLCEnv(VecEnv):
         feats, sim = self._similarity()
         self.text_reward.reset(done.nonzero(as_tuple=False).flatten())
         r_text = self.text_reward(feats, self.text_features[0], root_lin_vel=wp.to_torch(self.env.root_lin_vel))
+        # a world that finished during these steps has been reset: its features are of the new first
+        # state, not of what the policy did, so its text reward is withheld for this step
+        r_text = torch.where(done, torch.zeros_like(r_text), r_text)
         z_hat = self.nearest_llc_latent(z)
         reward = c.w_text * r_text + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1))
         dropped = (sim < self.similarity) & ~done

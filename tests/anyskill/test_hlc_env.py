@@ -93,11 +93,16 @@ class TestHLCEnv:
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(early_termination=False))
         assert not any(env.step(torch.ones(N, D))[2].any() for _ in range(9))
 
-    def test_a_low_head_ends_the_episode(self):
+    def test_a_low_head_ends_the_episode_without_text_reward(self):
         # zero LLC actions: the PD targets sit mid-range and the humanoid collapses within ~2 s
         base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu"), reset_mode="default", min_body_height={"head": 0.15}))
-        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
-        assert any(env.step(torch.ones(N, D))[2].all() for _ in range(20))
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False, w_latent=0.0))
+        for _ in range(20):
+            _, reward, done, _ = env.step(torch.ones(N, D))
+            if done.all():
+                break
+        assert done.all()
+        torch.testing.assert_close(reward, torch.zeros(N))  # the reset state earns nothing
 
     def test_empty_text_is_refused(self, base):
         with pytest.raises(ValueError, match="empty"):
