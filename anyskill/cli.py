@@ -100,48 +100,15 @@ def _simulate_tracking(lib, frames):
     return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
 
 
-DEFAULT_LLC = "models/llc_default.pt"
-
-
 def _slug(text: str) -> str:
     keep = "".join(c if c.isalnum() else "_" for c in text.lower()).strip("_")
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
 
 
-def _build_text_run(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
-                    early_termination: bool, num_envs: int | None, device: str | None):
-    """(HLCEnv, renderer, scorer name, LLC path) for one instruction, as train-text and eval-text build them."""
-    from .envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
-    from .learning.frozen_llc import FrozenLLC
-    from .paths import REPO_ROOT
-    from .render import BatchRenderer
-    from .rewards.select import build_scorer
-    from .rewards.variants import make_text_reward
-    from .sim import SimConfig, resolve_device
-
-    text = text.strip()
-    if not text:
-        raise ValueError('TEXT is empty: say what the humanoid should do, e.g. TEXT="raise both arms"')
-    device = resolve_device(device)
-    llc_path = Path(llc) if llc else REPO_ROOT / DEFAULT_LLC
-    if not llc_path.is_file():
-        raise FileNotFoundError(f"no LLC at {llc_path}: train one (make train-llc) and export it "
-                                f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
-    frozen = FrozenLLC(llc_path, device=wp_torch_device(device))
-    n = num_envs or (1024 if device.startswith("cuda") else 4)
-    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=n, device=device), reset_mode="default"))
-    renderer = BatchRenderer(base.sim)
-    scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=wp_torch_device(device), clip_checkpoint=clip_checkpoint)
-    reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
-    env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination),
-                 text_reward=make_text_reward(reward, **reward_kwargs))
-    return env, renderer, scorer_name, llc_path
-
-
 def _cmd_train_text(args) -> None:
-    from .learning.train_text import evaluate_text_policy, make_hlc_train_cfg, train_text
+    from .learning.train_text import build_text_env, evaluate_text_policy, make_hlc_train_cfg, train_text
 
-    env, renderer, scorer_name, llc_path = _build_text_run(
+    env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device)
     run_dir = Path(args.run_dir or f"runs/text/{_slug(env.text)}")
@@ -162,7 +129,7 @@ def _cmd_train_text(args) -> None:
 
 def _cmd_eval_text(args) -> None:
     from .learning import AtomicRunner, latest_checkpoint
-    from .learning.train_text import evaluate_text_policy, make_hlc_train_cfg
+    from .learning.train_text import build_text_env, evaluate_text_policy, make_hlc_train_cfg
 
     run_dir = Path(args.run)
     cfg_path = run_dir / "text_run.json"
@@ -172,7 +139,7 @@ def _cmd_eval_text(args) -> None:
     ckpt = Path(args.checkpoint) if args.checkpoint else latest_checkpoint(run_dir)
     if ckpt is None:
         raise FileNotFoundError(f"no model_*.pt in {run_dir}")
-    env, renderer, scorer_name, _ = _build_text_run(
+    env, renderer, scorer_name, _ = build_text_env(
         cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device)
     runner = AtomicRunner(env, make_hlc_train_cfg(), log_dir=None, device=env.device)
@@ -181,12 +148,6 @@ def _cmd_eval_text(args) -> None:
     scores = evaluate_text_policy(runner, out, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
     print(f"re-scored {ckpt} into {out}")
-
-
-def wp_torch_device(device: str) -> str:
-    import warp as wp
-
-    return str(wp.device_to_torch(device))
 
 
 def _cmd_bench_render(args) -> None:
@@ -319,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("train-text", help="train a high-level policy for one instruction on the frozen LLC")
     p.add_argument("text", help='the instruction, e.g. "raise both arms"')
-    p.add_argument("--llc", default=None, help=f"exported LLC (default: {DEFAULT_LLC})")
+    p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
     p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"),
                    help="auto: CLIP if its weights are at hand, else the offline scorer")
     p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")

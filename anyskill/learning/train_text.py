@@ -21,7 +21,43 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["make_hlc_train_cfg", "train_text", "evaluate_text_policy"]
+__all__ = ["DEFAULT_LLC", "build_text_env", "make_hlc_train_cfg", "train_text", "evaluate_text_policy"]
+
+DEFAULT_LLC = "models/llc_default.pt"
+"""The exported LLC that train-text loads by default, relative to the checkout."""
+
+
+def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
+                    early_termination: bool, num_envs: int | None, device: str | None):
+    """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
+    ``models/llc_default.pt``), a humanoid env starting at rest, the renderer, the scorer and the reward."""
+    import warp as wp
+
+    from ..envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
+    from ..paths import REPO_ROOT
+    from ..render import BatchRenderer
+    from ..rewards.select import build_scorer
+    from ..rewards.variants import make_text_reward
+    from ..sim import SimConfig, resolve_device
+    from .frozen_llc import FrozenLLC
+
+    text = text.strip()
+    if not text:
+        raise ValueError('TEXT is empty: say what the humanoid should do, e.g. TEXT="raise both arms"')
+    device = resolve_device(device)
+    llc_path = Path(llc) if llc else REPO_ROOT / DEFAULT_LLC
+    if not llc_path.is_file():
+        raise FileNotFoundError(f"no LLC at {llc_path}: train one (make train-llc) and export it "
+                                f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
+    frozen = FrozenLLC(llc_path, device=str(wp.device_to_torch(device)))
+    n = num_envs or (1024 if device.startswith("cuda") else 4)
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=n, device=device), reset_mode="default"))
+    renderer = BatchRenderer(base.sim)
+    scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)), clip_checkpoint=clip_checkpoint)
+    reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
+    env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination),
+                 text_reward=make_text_reward(reward, **reward_kwargs))
+    return env, renderer, scorer_name, llc_path
 
 
 def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100) -> dict:
