@@ -164,6 +164,7 @@ def bench_llc(env_cfg, latent_cfg: dict, train_cfg: dict, *, motion_lib, iterati
     from .envs import LatentEnv
     from .learning import AtomicRunner
 
+    torch.set_float32_matmul_precision("high")  # as train_llc does
     env = LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg)
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
     runner.learn(warmup, init_at_random_ep_len=True)

@@ -54,6 +54,7 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_float32_matmul_precision("high")  # TF32 matmuls for the [1024, 1024, 512] MLPs on GPUs that have them
     env = LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg)
     runner = AtomicRunner(env, train_cfg, log_dir=str(run_dir), device=env.device)
     runner.logger.git_status_repos = [str(REPO_ROOT / "anyskill")]  # record our code's state, not rsl-rl's
