@@ -127,6 +127,18 @@ def _cmd_train_text(args) -> None:
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
 
 
+def _cmd_text_baselines(args) -> None:
+    from .learning.train_text import build_text_env, text_baselines
+
+    env, _, scorer_name, llc_path = build_text_env(
+        args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward="cosine",
+        early_termination=True, num_envs=args.num_envs, device=args.device)
+    result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), **text_baselines(env)}
+    print(json.dumps(result, indent=2))
+    if args.out:
+        _write_json_atomic(result, args.out)
+
+
 def _cmd_eval_text(args) -> None:
     from .learning import AtomicRunner, latest_checkpoint
     from .learning.train_text import build_text_env, evaluate_text_policy, make_hlc_train_cfg
@@ -304,6 +316,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None, help="default: RUN/eval")
     p.set_defaults(func=_cmd_eval_text)
+
+    p = sub.add_parser("text-baselines", help="scores without an HLC: random latents, and the best single clip latent")
+    p.add_argument("text")
+    p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
+    p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"))
+    p.add_argument("--clip-checkpoint", default=None)
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=_cmd_text_baselines)
 
     p = sub.add_parser("bench-render", help="images/s: our renderer vs Newton's SensorCamera, and render + CLIP encode")
     p.add_argument("--worlds", type=int, nargs="*", help="default: 256 1024 4096 on GPU, 4 on CPU")

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DEFAULT_LLC", "build_text_env", "make_hlc_train_cfg", "train_text", "evaluate_text_policy"]
+__all__ = ["DEFAULT_LLC", "build_text_env", "make_hlc_train_cfg", "train_text", "run_text_episode", "text_baselines",
+           "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
 """The exported LLC that train-text loads by default, relative to the checkout."""
@@ -131,6 +132,63 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
 
 
 @torch.no_grad()
+def run_text_episode(env, act, *, record: bool = False) -> dict:
+    """One episode in every world of an ``HLCEnv`` from rest: ``act(obs, step) -> latents (N, D)``.
+
+    Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
+    start included), ``lengths`` (HLC steps), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
+    with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
+    """
+    obs = env.reset()
+    env.recorder = [env.body_poses()] if record else None
+    sims, alive = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
+    lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+    fell = torch.zeros_like(alive)
+    for step in range(int(env.max_episode_length)):
+        obs, _, done, _ = env.step(act(obs, step))
+        sims.append(env.similarity.clone())
+        lengths += alive.long()
+        fell |= env.env.terminated_t & alive
+        alive &= ~done
+        if not alive.any():
+            break
+    sim = torch.stack(sims, dim=1)
+    valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
+    out = {"score": 100.0 * (sim * valid).sum(1) / valid.sum(1), "lengths": lengths, "fell": fell, "similarity": sim}
+    if record:
+        out["frames"] = torch.stack(env.recorder, dim=1)
+        env.recorder = None
+    return out
+
+
+@torch.no_grad()
+def text_baselines(env) -> dict:
+    """Scores without a trained HLC: a fresh random LLC latent every HLC step, and each clip held at one
+    latent (the LLC's first latent of every clip) for the whole episode, of which the best is reported."""
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    pool = env.llc_latents
+
+    def random_latent(obs, step):
+        return pool[torch.randint(len(pool), (env.num_envs,), device=env.device, generator=gen)]
+
+    random = run_text_episode(env, random_latent)["score"].mean().item()
+    clip_ids = env.llc.latent_clip.to(env.device)
+    first = torch.unique(clip_ids, return_inverse=False)
+    firsts = torch.stack([torch.nonzero(clip_ids == c)[0, 0] for c in first])
+    best, best_clip = -1e9, None
+    for lo in range(0, len(firsts), env.num_envs):
+        idx = firsts[lo : lo + env.num_envs]
+        z = pool[torch.cat([idx, idx[:1].expand(env.num_envs - len(idx))])]
+        scores = run_text_episode(env, lambda obs, step: z)["score"][: len(idx)]
+        k = int(scores.argmax())
+        if scores[k] > best:
+            best, best_clip = float(scores[k]), int(clip_ids[idx[k]])
+    names = getattr(env.llc, "clip_names", None)
+    return {"random_latent_score": round(random, 3), "best_clip_latent_score": round(best, 3),
+            "best_clip": names[best_clip] if names else best_clip}
+
+
+@torch.no_grad()
 def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, renderer=None, fps: float = 30.0) -> dict:
     """One deterministic episode in every world; writes scores.json, states.npz, best_episode.gif, curves.png."""
     import imageio
@@ -141,23 +199,8 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     out_dir.mkdir(parents=True, exist_ok=True)
     env = runner.env
     policy = runner.get_inference_policy(device=env.device)
-    obs = env.reset()
-    env.recorder = [env.body_poses()]
-    sims, alive, fell = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device), []
-    lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
-    for _ in range(int(env.max_episode_length)):
-        obs, _, done, _ = env.step(policy(obs))
-        sims.append(env.similarity.clone())
-        lengths += alive.long()
-        fell.append(env.env.terminated_t & alive)
-        alive &= ~done
-        if not alive.any():
-            break
-    frames = torch.stack(env.recorder, dim=1)  # (N, T, B, 7)
-    env.recorder = None
-    sim = torch.stack(sims, dim=1)  # (N, steps + 1)
-    valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
-    per_world = (sim * valid).sum(1) / valid.sum(1)
+    ep = run_text_episode(env, lambda obs, step: policy(obs), record=True)
+    frames, sim, lengths, per_world = ep["frames"], ep["similarity"], ep["lengths"], ep["score"] / 100.0
     best = int(per_world.argmax())
     scores = {
         "text": env.text,
@@ -165,7 +208,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         "similarity_score": round(100.0 * float(per_world.mean()), 3),
         "similarity_score_best_world": round(100.0 * float(per_world[best]), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
-        "fall_rate": float(torch.stack(fell).any(0).float().mean()) if fell else 0.0,
+        "fall_rate": float(ep["fell"].float().mean()),
         "num_worlds": env.num_envs,
     }
     tmp = out_dir / "scores.json.tmp"

@@ -21,6 +21,8 @@ class CountingLLC:
     def __init__(self):
         self.calls, self.seen = 0, []
         self.latents = F.normalize(torch.eye(D), dim=-1)  # the LLC's latent set: the axes
+        self.latent_clip = torch.arange(D) // 2  # two latents per "clip"
+        self.clip_names = [f"clip{c}" for c in range(D // 2)]
 
     def act(self, obs, z):
         self.calls += 1

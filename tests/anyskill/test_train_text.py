@@ -34,6 +34,20 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
         assert (tmp_path / "out" / name).stat().st_size > 0
 
 
+def test_baselines_score_random_and_single_clip_latents():
+    from anyskill.learning.train_text import text_baselines
+
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=3, device="cpu"), reset_mode="default", episode_length=10))
+    llc = CountingLLC()
+    env = HLCEnv(base, llc, HeadHeightScorer(), "stand tall")
+    out = text_baselines(env)
+    assert out["best_clip"] in llc.clip_names
+    assert 0 < out["random_latent_score"] <= 100 and 0 < out["best_clip_latent_score"] <= 100
+    # the 4 clips' first latents were tried, in batches of 3 worlds
+    tried = {tuple(row.tolist()) for z in llc.seen for row in z}
+    assert {tuple(llc.latents[i].tolist()) for i in (0, 2, 4, 6)} <= tried
+
+
 class TestCommand:
     def test_missing_llc_is_explained(self, tmp_path, capsys):
         import pytest
