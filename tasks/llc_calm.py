@@ -2,7 +2,10 @@
 
 ``make_config`` returns the env config and the rsl-rl runner config (a plain nested dict)
 that ``anyskill train-llc`` uses. Hyper-parameters start from CALM's table (gamma 0.99,
-GAE 0.95, clip 0.2, lr 2e-5, fixed action std exp(-2.9)); changes for our scale are noted.
+GAE 0.95, clip 0.2, lr 2e-5, fixed action std exp(-2.9), D's logit regulariser 0.01 and weight
+decay 1e-4, style reward scale 2); changes for our scale are noted. The first 3-minute GPU run
+used a discriminator learning rate of 1e-4 without the two regularisers and style scale 1,
+and D overpowered the policy (accuracy on policy windows 0.998); these defaults are untested.
 """
 
 from __future__ import annotations
@@ -51,14 +54,16 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
             "encoder_window": 30,
             "encoder_hidden_dims": hidden,
             "discriminator_hidden_dims": hidden,
-            "discriminator_learning_rate": 1e-4,
+            "discriminator_learning_rate": 2e-5,  # the paper's single learning rate (1e-4 let D overpower the policy)
             "gradient_penalty_weight": 5.0,
+            "discriminator_logit_reg": 0.01,  # AMP / CALM regularisers on D
+            "discriminator_weight_decay": 1e-4,
             "alignment_weight": 0.1,
             "uniformity_weight": 0.05,
             "discriminator_batch_size": 4096,
             "discriminator_updates": 8,
             "policy_window_buffer": 65536,
-            "style_reward_scale": 1.0,
+            "style_reward_scale": 2.0,  # CALM's disc_reward_scale
         },
         "actor": {
             "class_name": "MLPModel",

@@ -6,7 +6,8 @@ construction it builds E and D from the env's feature layout and the reference m
 attaches to the env the style reward -log(1 - D(window | z)) and the latent sampler (E of
 random motion windows). During the rollout it keeps a sample of the policy's discriminator
 windows; after each PPO update it trains D (ternary loss + gradient penalty on real inputs)
-and E (alignment + uniformity; D sees E's latents through a stop-gradient), on minibatches of
+and E (alignment + uniformity; D sees E's latents through a stop-gradient), with AMP's
+regularisers on D (squared weights of its logit layer, weight decay on all its weights), on minibatches of
 policy windows and fresh motion windows. E, D and their optimiser are saved in the rsl-rl
 checkpoint.
 """
@@ -37,7 +38,8 @@ class CALM(PPO):
 
     def __init__(self, actor, critic, storage, *, latent_dim: int = 64, encoder_window: int = 30,
                  encoder_hidden_dims=(1024, 1024, 512), discriminator_hidden_dims=(1024, 1024, 512),
-                 discriminator_learning_rate: float = 1e-4, gradient_penalty_weight: float = 5.0,
+                 discriminator_learning_rate: float = 2e-5, gradient_penalty_weight: float = 5.0,
+                 discriminator_logit_reg: float = 0.01, discriminator_weight_decay: float = 1e-4,
                  alignment_weight: float = 0.1, uniformity_weight: float = 0.05, discriminator_batch_size: int = 4096,
                  discriminator_updates: int = 8, policy_window_buffer: int = 65536, style_reward_scale: float = 1.0,
                  **ppo_kwargs):
@@ -46,6 +48,8 @@ class CALM(PPO):
                              discriminator_hidden_dims=tuple(discriminator_hidden_dims))
         self.discriminator_learning_rate = discriminator_learning_rate
         self.gradient_penalty_weight = gradient_penalty_weight
+        self.discriminator_logit_reg = discriminator_logit_reg
+        self.discriminator_weight_decay = discriminator_weight_decay
         self.alignment_weight = alignment_weight
         self.uniformity_weight = uniformity_weight
         self.discriminator_batch_size = discriminator_batch_size
@@ -169,13 +173,15 @@ class CALM(PPO):
             gp = L.gradient_penalty(logit_real, real)
             align = L.alignment_loss(z_a, z_b)
             uniform = L.uniformity_loss(z_a)
-            loss = disc_loss + self.gradient_penalty_weight * gp + self.alignment_weight * align + self.uniformity_weight * uniform
+            logit_reg, weight_decay = L.discriminator_weight_penalties(self.discriminator.net)
+            loss = (disc_loss + self.gradient_penalty_weight * gp + self.discriminator_logit_reg * logit_reg
+                    + self.discriminator_weight_decay * weight_decay + self.alignment_weight * align + self.uniformity_weight * uniform)
             self.calm_optimizer.zero_grad()
             loss.backward()
             if self.is_multi_gpu:  # average E's and D's gradients over ranks, as rsl-rl does the actor's
                 reduce_gradients_in_buckets(self._calm_parameters(), self.gpu_world_size, self.grad_reduce_bucket_mb)
             self.calm_optimizer.step()
-            stats = {"disc": disc_loss, "grad_penalty": gp, "align": align, "uniform": uniform, **acc}
+            stats = {"disc": disc_loss, "grad_penalty": gp, "disc_logit_weights": logit_reg, "align": align, "uniform": uniform, **acc}
             for key, value in stats.items():
                 totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.discriminator_updates
         return totals

@@ -3,7 +3,7 @@
 - ternary discriminator loss: real clip windows with their own latent are real (1); policy
   windows with the latent the policy was given, and real windows with the latent of a
   *different* clip, are fake (0);
-- gradient penalty on the real inputs only;
+- gradient penalty on the real inputs only, and AMP's weight penalties on D (logit layer, all layers);
 - encoder alignment (two windows of one clip map close) and uniformity (latents spread over
   the sphere), as in Wang & Isola (2020);
 - style reward -log(1 - D) = softplus(logit), computed stably from the logit.
@@ -15,7 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["ternary_discriminator_loss", "gradient_penalty", "alignment_loss", "uniformity_loss", "style_reward"]
+__all__ = ["ternary_discriminator_loss", "gradient_penalty", "discriminator_weight_penalties", "alignment_loss",
+           "uniformity_loss", "style_reward"]
 
 
 def ternary_discriminator_loss(logit_real: Tensor, logit_policy: Tensor, logit_mismatch: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
@@ -37,6 +38,12 @@ def gradient_penalty(logit_real: Tensor, real_inputs: Tensor) -> Tensor:
     """mean ||d logit / d input||^2 over the real samples; ``real_inputs`` must require grad."""
     (grad,) = torch.autograd.grad(logit_real.sum(), real_inputs, create_graph=True)
     return grad.flatten(1).pow(2).sum(-1).mean()
+
+
+def discriminator_weight_penalties(net: torch.nn.Module) -> tuple[Tensor, Tensor]:
+    """(sum of squared weights of the last linear layer (AMP's logit regulariser), sum over all linear layers' weights)."""
+    weights = [m.weight for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    return weights[-1].pow(2).sum(), sum(w.pow(2).sum() for w in weights)
 
 
 def alignment_loss(z_a: Tensor, z_b: Tensor) -> Tensor:

@@ -40,6 +40,14 @@ class TestLosses:
         d(fake)  # fake samples never enter the penalty's graph
         assert gp.item() == pytest.approx(d.weight.pow(2).sum().item(), rel=1e-5)
 
+    def test_discriminator_weight_penalties_hand_values(self):
+        net = torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.ReLU(), torch.nn.Linear(2, 1))
+        with torch.no_grad():
+            net[0].weight.fill_(1.0)
+            net[2].weight.fill_(2.0)
+        logit, decay = L.discriminator_weight_penalties(net)
+        assert logit.item() == pytest.approx(8.0) and decay.item() == pytest.approx(12.0)  # 2 * 2^2; 4 * 1 + 8
+
     def test_alignment_and_uniformity_hand_values(self):
         a = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
         b = torch.tensor([[0.0, 1.0], [0.0, 1.0]])
