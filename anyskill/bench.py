@@ -226,9 +226,9 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
         rot = torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
         zeros3 = torch.zeros(n, 3, device=yaw.device)
         root = zeros3.clone()
-        root[:, 2] = 0.89
-        sim.set_joint_state(torch.arange(n, device=yaw.device), root, rot, zeros3, zeros3, torch.zeros(n, 28, device=yaw.device),
-                            torch.zeros(n, 28, device=yaw.device))
+        root[:, 2] = EnvConfig().default_root_height
+        zeros_d = torch.zeros(n, len(sim.spec.dofs), device=yaw.device)
+        sim.set_joint_state(torch.arange(n, device=yaw.device), root, rot, zeros3, zeros3, zeros_d, zeros_d)
         row = {"num_worlds": n}
         for name, shadows in (("ours_shadows", True), ("ours_no_shadows", False)):
             r = BatchRenderer(sim, CameraConfig(width=size, height=size), ShadingConfig(shadows=shadows))
@@ -255,7 +255,6 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
             row["render_and_encode_over_encode"] = round(row["render_and_encode_frames_per_s"] / row["encode_only_frames_per_s"], 3)
         print(json.dumps(row), flush=True)
         results.append(row)
-        del sim
     name = wp.get_device(device).name if device != "cpu" else "cpu"
     return {"benchmark": "render", "device": device, "device_name": name, "size": size, "repeats": repeats,
-            "clip_model": clip_model, "results": results}
+            "clip_model": clip_model, "shapes_per_world": r.shape_count, "results": results}

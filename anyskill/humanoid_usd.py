@@ -122,7 +122,7 @@ def _add_joints(stage, body: BodySpec, parent_rest: np.ndarray, child_rest: np.n
 
 def write_humanoid_usd(spec: HumanoidSpec, path: str | Path) -> Path:
     """Write ``spec`` as a USD stage at ``path`` (``.usda`` for text) and return the path."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
+    from pxr import Gf, Usd, UsdGeom, UsdPhysics, UsdShade
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

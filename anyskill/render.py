@@ -15,14 +15,13 @@ The result is a torch view of the Warp image, (num_worlds, height, width, 3) flo
 (display RGB, row 0 at the top), or uint8. It is overwritten by the next render: clone to keep it.
 :meth:`BatchRenderer.render_poses` draws body poses that are not in the simulator (reference
 motions). :func:`render_motion` renders a clip frame-batch by frame-batch through the simulator;
-:func:`bench_render` measures images/s.
+``anyskill.bench.bench_render_suite`` (``make bench-render``) measures images/s.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +30,7 @@ import warp as wp
 
 from .kernels import render as rk
 
-__all__ = ["CameraConfig", "ShadingConfig", "BatchRenderer", "DEFAULT_PART_COLORS", "render_motion", "bench_render"]
+__all__ = ["CameraConfig", "ShadingConfig", "BatchRenderer", "DEFAULT_PART_COLORS", "render_motion"]
 
 _SKIN = (0.86, 0.67, 0.54)
 _SHIRT = (0.22, 0.40, 0.66)
@@ -315,37 +314,3 @@ def render_motion(frames, *, camera: CameraConfig | None = None, shading: Shadin
             sim.set_joint_state(ids, *state)
             out.append(renderer.render()[: min(n, num - start)].cpu())
     return torch.cat(out)
-
-
-def bench_render(num_worlds_list=(1, 4, 16), *, width: int = 224, height: int = 224, repeats: int = 3,
-                 warmup: int = 1, device: str | None = None, shadows: bool = True, supersample: int = 1) -> dict:  # fmt: skip
-    """Images/s of :meth:`BatchRenderer.render_poses` for each world count (JSON-able dict).
-
-    Poses: the rest pose of one HumanoidSim world, turned about z by a different yaw per world.
-    Each timing is ``repeats`` renders after ``warmup``, the device synchronised around them.
-    """
-    from .rotations import quat_mul, quat_rotate
-    from .sim import HumanoidSim, SimConfig
-
-    sim = HumanoidSim(SimConfig(num_worlds=1, device=device))
-    shading = ShadingConfig(shadows=shadows, supersample=supersample)
-    renderer = BatchRenderer(sim, CameraConfig(width=width, height=height), shading)
-    rest = wp.to_torch(sim.views.body_q)[0].clone()  # (bodies, 7)
-    results = []
-    for n in num_worlds_list:
-        yaw = torch.linspace(0.0, 2.0 * math.pi, n + 1, device=rest.device)[:n]
-        qz = torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
-        qz = qz[:, None].expand(n, rest.shape[0], 4)
-        pos = quat_rotate(qz, rest[None, :, :3].expand(n, -1, 3))
-        body_q = torch.cat([pos, quat_mul(qz, rest[None, :, 3:].expand(n, -1, 4))], -1)
-        for _ in range(warmup):
-            renderer.render_poses(body_q, order="sim")
-        wp.synchronize_device(sim.device)
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            renderer.render_poses(body_q, order="sim")
-        wp.synchronize_device(sim.device)
-        dt = (time.perf_counter() - t0) / repeats
-        results.append(dict(num_worlds=int(n), seconds_per_render=dt, images_per_s=n / dt))
-    return dict(device=str(wp.get_device(sim.device).name if sim.device != "cpu" else "cpu"), width=width, height=height,
-                shadows=shadows, supersample=supersample, shapes_per_world=renderer.shape_count, results=results)  # fmt: skip

@@ -11,7 +11,7 @@ advances physics (:meth:`simulate`) and resets worlds (:meth:`set_joint_state`).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +72,7 @@ def _leaf(label: str) -> str:
     return label.rstrip("/").split("/")[-1]
 
 
-def model_dof_names(builder_or_model, spec: HumanoidSpec, world_body_count: int | None = None) -> list[str | None]:
+def model_dof_names(builder_or_model, spec: HumanoidSpec) -> list[str | None]:
     """Name of each per-world DOF of a Newton builder/model (None for the free root's), by body + axis.
 
     Works for models imported from the USD or the MJCF alike: a DOF is the spec's hinge whose
@@ -83,9 +83,8 @@ def model_dof_names(builder_or_model, spec: HumanoidSpec, world_body_count: int 
     joint_child = np.asarray(_to_numpy(builder_or_model.joint_child))
     qd_start = np.asarray(_to_numpy(builder_or_model.joint_qd_start))
     axes = np.asarray(_to_numpy(builder_or_model.joint_axis)).reshape(-1, 3)
-    joint_count = len(joint_child) if world_body_count is None else world_body_count
     names: list[str | None] = []
-    for j in range(joint_count):
+    for j in range(len(joint_child)):
         end = qd_start[j + 1] if j + 1 < len(qd_start) else len(axes)
         body = _leaf(labels[joint_child[j]])
         for d in range(qd_start[j], end):
@@ -247,8 +246,6 @@ class HumanoidSim:
         Root linear velocity is the pelvis origin's [m/s] (world frame); Newton's free joint takes
         the velocity of the body's centre of mass, converted here.
         """
-        import newton
-
         if world_ids.numel() == 0:
             return
         jq = wp.to_torch(self.views.joint_q)

@@ -13,6 +13,8 @@ def test_bench_sim_reports_env_and_bare_rates():
 
 
 def test_bench_render_compares_with_newtons_camera():
-    out = bench_render_suite([1], size=32, repeats=1, warmup=1, device="cpu", clip_model=None)
-    row = out["results"][0]
-    assert row["ours_shadows_images_per_s"] > 0 and row["newton_camera_images_per_s"] > 0 and row["ours_over_newton"] > 0
+    out = bench_render_suite([1, 2], size=16, repeats=1, warmup=1, device="cpu", clip_model=None)
+    assert [row["num_worlds"] for row in out["results"]] == [1, 2]
+    for row in out["results"]:
+        assert row["ours_shadows_images_per_s"] > 0 and row["newton_camera_images_per_s"] > 0 and row["ours_over_newton"] > 0
+    assert out["shapes_per_world"] == 18

@@ -10,7 +10,7 @@ import pytest
 import torch
 import warp as wp
 
-from anyskill.render import BatchRenderer, CameraConfig, ShadingConfig, bench_render, render_motion
+from anyskill.render import BatchRenderer, CameraConfig, ShadingConfig, render_motion
 from anyskill.sim import HumanoidSim, SimConfig
 
 N = 3
@@ -207,14 +207,6 @@ class TestSceneShapes:
         canonical = wp.to_torch(scene_sim.views.body_q)[:, torch.as_tensor(scene_sim.body_index_np).long()]
         r.render_poses(canonical)
         assert int(r.hit_shape.max()) < r.humanoid_shape_count
-
-
-class TestBench:
-    def test_bench_render_reports_images_per_second(self):
-        out = bench_render([1, 2], width=16, height=16, repeats=1, warmup=1, device="cpu")
-        assert [row["num_worlds"] for row in out["results"]] == [1, 2]
-        assert all(row["images_per_s"] > 0 for row in out["results"])
-        assert out["shapes_per_world"] == 18
 
 
 class TestRenderMotionCommand:
