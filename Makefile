@@ -3,11 +3,11 @@ PY ?= python3
 STAMP := .install.stamp
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install assets test bench-sim bench-llc bench-render eval-llc eval-text render-motion view-motion train-llc train-text help
+.PHONY: install assets test bench-sim bench-llc bench-render bench-text eval-llc eval-text render-motion view-motion train-llc train-text help
 
 help:
 	@echo "make install | assets | test | bench-sim | bench-llc | view-motion CLIP=name [SIM=1] [OUT=file.gif] | render-motion CLIP=name"
-	@echo "     train-llc [LLC_ARGS=--resume] | eval-llc CKPT=... | train-text TEXT=... (not implemented yet)"
+	@echo "     train-llc [LLC_ARGS=--resume] | eval-llc CKPT=... | train-text TEXT=... | eval-text RUN=... | bench-text | bench-render"
 
 $(STAMP): setup.py
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
@@ -63,6 +63,11 @@ bench-llc: $(STAMP)
 # Images/s of our renderer vs Newton's SensorCamera, and render + CLIP ViT-B/32 encoding (GPU: 256, 1024, 4096 worlds).
 bench-render: $(STAMP)
 	$(PY) -m anyskill.cli bench-render $(BENCH_RENDER_ARGS)
+
+# One train-text run timed, without and with the state-projection MLP: steps/s and wall time to plateau (JSON).
+BENCH_TEXT_ARGS ?= --compare-projection
+bench-text: $(STAMP)
+	$(PY) -m anyskill.cli bench-text $(BENCH_TEXT_ARGS)
 
 # One instruction -> a trained high-level policy (needs the exported LLC, models/llc_default.pt, not shipped yet).
 TEXT ?=

@@ -258,3 +258,54 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
     name = wp.get_device(device).name if device != "cpu" else "cpu"
     return {"benchmark": "render", "device": device, "device_name": name, "size": size, "repeats": repeats,
             "clip_model": clip_model, "shapes_per_world": r.shape_count, "results": results}
+
+
+def seconds_to_plateau(history: list[tuple[float, int, float]], *, fraction: float = 0.9, smooth: float = 0.9) -> float | None:
+    """Wall time at which the smoothed similarity first covers ``fraction`` of its rise from the start
+    to its best; ``history`` is ``train_text``'s (seconds, iteration, mean similarity) list."""
+    if not history:
+        return None
+    ema, smoothed = history[0][2], []
+    for _, _, sim in history:
+        ema = smooth * ema + (1 - smooth) * sim
+        smoothed.append(ema)
+    lo, hi = smoothed[0], max(smoothed)
+    goal = lo + fraction * (hi - lo)
+    return next(history[i][0] for i, v in enumerate(smoothed) if v >= goal)
+
+
+def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", clip_checkpoint: str | None = None,
+               num_envs: int | None = None, iterations: int = 300, max_seconds: float | None = None,
+               projection: bool = False, device: str | None = None, run_dir=None) -> dict:
+    """One train-text run timed: HLC and LLC steps/s over training (updates included) and the wall
+    time to the similarity plateau (``seconds_to_plateau``); with ``projection``, a fifth of the
+    iterations score with the real scorer before the state-projection MLP takes over."""
+    import tempfile
+
+    from .learning.train_text import build_text_env, make_hlc_train_cfg, train_text
+
+    env, _, scorer_name, _ = build_text_env(text, llc=llc, scorer_kind=scorer, clip_checkpoint=clip_checkpoint,
+                                            reward="cosine", early_termination=True, num_envs=num_envs, device=device)
+    cfg = make_hlc_train_cfg()
+    with tempfile.TemporaryDirectory() as tmp:
+        runner = train_text(env, cfg, run_dir or tmp, iterations=iterations, progress=False, max_seconds=max_seconds,
+                            projection_warmup=max(1, iterations // 5) if projection else None)
+    hist = runner.text_history
+    seconds = hist[-1][0]
+    hlc_steps = len(hist) * cfg["num_steps_per_env"] * env.num_envs
+    dev = env.env.wp_device
+    return {
+        "benchmark": "text",
+        "text": env.text,
+        "scorer": scorer_name,
+        "projection": projection,
+        "device_name": wp.get_device(dev).name if dev != "cpu" else "cpu",
+        "num_envs": env.num_envs,
+        "iterations": len(hist),
+        "train_seconds": round(seconds, 1),
+        "hlc_steps_per_s": round(hlc_steps / seconds),
+        "llc_steps_per_s": round(hlc_steps * env.cfg_hlc.llc_steps / seconds),
+        "seconds_to_plateau": round(seconds_to_plateau(hist), 1),
+        "similarity_start": round(hist[0][2], 4),
+        "similarity_end": round(sum(h[2] for h in hist[-10:]) / len(hist[-10:]), 4),
+    }

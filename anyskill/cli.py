@@ -121,7 +121,8 @@ def _cmd_train_text(args) -> None:
     if args.projection:
         warmup = args.projection_warmup or max(1, args.iterations // 5)
     runner = train_text(env, make_hlc_train_cfg(), run_dir, iterations=args.iterations, projection_warmup=warmup,
-                        projection_check_every=args.projection_check_every)
+                        projection_check_every=args.projection_check_every,
+                        max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
@@ -171,6 +172,24 @@ def _cmd_bench_render(args) -> None:
     print(json.dumps(result, indent=2))
     if args.out:
         _write_json_atomic(result, args.out)
+
+
+def _cmd_bench_text(args) -> None:
+    from .bench import bench_text
+
+    results = [bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
+                          num_envs=args.num_envs, iterations=args.iterations,
+                          max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
+                          projection=projection, device=args.device)
+               for projection in ((False, True) if args.compare_projection else (args.projection,))]
+    for r in results:
+        print(json.dumps(r), flush=True)
+    out = {"benchmark": "text", "results": results}
+    if len(results) == 2:
+        out["projection_speedup_steps_per_s"] = round(results[1]["hlc_steps_per_s"] / results[0]["hlc_steps_per_s"], 2)
+    print(json.dumps(out, indent=2))
+    if args.out:
+        _write_json_atomic(out, args.out)
 
 
 def _cmd_bench_llc(args) -> None:
@@ -303,6 +322,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 4 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")
     p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")
     p.add_argument("--device", default=None)
     p.set_defaults(func=_cmd_train_text)
@@ -326,6 +346,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None)
     p.set_defaults(func=_cmd_text_baselines)
+
+    p = sub.add_parser("bench-text", help="one train-text run timed: steps/s and wall time to the similarity plateau, as JSON")
+    p.add_argument("text", nargs="?", default="raise both arms")
+    p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
+    p.add_argument("--scorer", default="offline", choices=("auto", "clip", "offline"))
+    p.add_argument("--clip-checkpoint", default=None)
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--max-minutes", type=float, default=None)
+    p.add_argument("--projection", action="store_true", help="train on the state-projection MLP after a warm-up")
+    p.add_argument("--compare-projection", action="store_true", help="run without and with the projection, same settings")
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", default=None, help="also write the JSON here")
+    p.set_defaults(func=_cmd_bench_text)
 
     p = sub.add_parser("bench-render", help="images/s: our renderer vs Newton's SensorCamera, and render + CLIP encode")
     p.add_argument("--worlds", type=int, nargs="*", help="default: 256 1024 4096 on GPU, 4 on CPU")

@@ -84,6 +84,8 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
             print(f"time budget of {max_seconds:.0f} s reached: saved {run_dir / f'model_{it}.pt'}; continue with --resume")
     finally:
         bar.close()
+        if hasattr(runner.logger.writer, "flush"):  # TensorBoard's writer only flushes every 10 s by itself
+            runner.logger.writer.flush()
     return runner
 
 

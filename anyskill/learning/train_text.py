@@ -78,9 +78,18 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
     }
 
 
+class _TimeUp(Exception):
+    """Raised after the PPO update in which ``max_seconds`` ran out."""
+
+
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
-               projection_warmup: int | None = None, projection_check_every: int = 10):
-    """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner.
+               projection_warmup: int | None = None, projection_check_every: int = 10,
+               max_seconds: float | None = None):
+    """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner,
+    whose ``text_history`` lists (seconds, iteration, mean similarity) after every update.
+
+    ``max_seconds`` ends training after the update in which that much wall time has passed
+    (a checkpoint of that iteration is written), so a run fits a fixed budget.
 
     With ``projection_warmup`` = k, the first k iterations score with the real scorer while
     collecting (state, feature) pairs, a state-projection MLP is fitted on them
@@ -88,11 +97,14 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     with it, calling the real scorer every ``projection_check_every`` steps to log the drift.
     The env's real scorer is put back at the end, so evaluation measures the same way.
     """
+    import time
+
     from tqdm import tqdm
 
     from ..paths import REPO_ROOT
     from .runner import AtomicRunner
 
+    deadline = None if max_seconds is None else time.time() + max_seconds
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     runner = AtomicRunner(hlc_env, train_cfg, log_dir=str(run_dir), device=hlc_env.device)
@@ -100,35 +112,59 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     bar = tqdm(total=iterations, desc=f"train-text {hlc_env.text[:30]!r}", unit="it", disable=not progress)
     update = runner.alg.update
 
+    runner.text_history = []  # (seconds since start, iteration, mean similarity of the worlds) after every update
+    start = time.time()
+
     def update_with_progress():
         out = update()
         bar.update(1)
+        runner.text_history.append((time.time() - start, len(runner.text_history), float(hlc_env.similarity.mean())))
         return out
 
+    def log_then_check_time(*args, **kwargs):  # the iteration is logged before a time-up ends the run
+        log(*args, **kwargs)
+        if deadline is not None and time.time() > deadline:
+            raise _TimeUp
+
     runner.alg.update = update_with_progress
+    log = runner.logger.log
+    runner.logger.log = log_then_check_time
     real_scorer = hlc_env.scorer
     try:
-        if projection_warmup:
-            from ..rewards.state_projection import CollectingScorer, ProjectionScorer, fit_state_projection
-
-            warm = min(projection_warmup, iterations)
-            hlc_env.scorer = CollectingScorer(real_scorer)
-            runner.learn(warm, init_at_random_ep_len=True)
-            model, stats = fit_state_projection(*hlc_env.scorer.pairs())
-            torch.save(model.state_dict(), run_dir / "projection.pt")
-            (run_dir / "projection.json").write_text(json.dumps(stats, indent=2) + "\n")
-            print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
-            hlc_env.scorer = ProjectionScorer(model, real_scorer, check_every=projection_check_every)
-            if iterations > warm:
-                runner.current_learning_iteration += 1
-                runner.learn(iterations - warm)
-        else:
-            runner.learn(iterations, init_at_random_ep_len=True)
+        _learn_phases(runner, hlc_env, run_dir, iterations, projection_warmup, projection_check_every)
+    except _TimeUp:
+        it = runner.current_learning_iteration
+        runner.save(str(run_dir / f"model_{it}.pt"))
+        print(f"time budget of {max_seconds:.0f} s reached after iteration {it}: saved {run_dir / f'model_{it}.pt'}")
     finally:
         bar.close()
+        if hasattr(runner.logger.writer, "flush"):  # TensorBoard's writer only flushes every 10 s by itself
+            runner.logger.writer.flush()
         runner.alg.update = update
+        runner.logger.log = log
         hlc_env.scorer = real_scorer
     return runner
+
+
+def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every) -> None:
+    """Plain training, or a warm-up with the real scorer, the projection fit, and training on it."""
+    if not projection_warmup:
+        runner.learn(iterations, init_at_random_ep_len=True)
+        return
+    from ..rewards.state_projection import CollectingScorer, ProjectionScorer, fit_state_projection
+
+    real_scorer = hlc_env.scorer
+    warm = min(projection_warmup, iterations)
+    hlc_env.scorer = CollectingScorer(real_scorer)
+    runner.learn(warm, init_at_random_ep_len=True)
+    model, stats = fit_state_projection(*hlc_env.scorer.pairs())
+    torch.save(model.state_dict(), run_dir / "projection.pt")
+    (run_dir / "projection.json").write_text(json.dumps(stats, indent=2) + "\n")
+    print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
+    hlc_env.scorer = ProjectionScorer(model, real_scorer, check_every=projection_check_every)
+    if iterations > warm:
+        runner.current_learning_iteration += 1
+        runner.learn(iterations - warm)
 
 
 @torch.no_grad()
@@ -226,6 +262,9 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         imageio.mimsave(out_dir / "best_episode.gif", list(video), duration=1000.0 / fps, loop=0)
     logs = Path(runner.logger.log_dir) if runner.logger.log_dir else None
     if logs is not None and any(logs.glob("events.out.tfevents*")):
-        plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length", "Loss/value",
-                            "Policy/mean_std"], out_dir / "curves.png", title=f"HLC: {env.text}")
+        try:
+            plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length",
+                                "Loss/value", "Policy/mean_std"], out_dir / "curves.png", title=f"HLC: {env.text}")
+        except ValueError as exc:  # nothing logged yet (a run stopped in its first iteration)
+            print(f"no curves.png: {exc}")
     return scores

@@ -20,6 +20,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
 import unicodedata
 import zlib
 from pathlib import Path
@@ -54,7 +55,15 @@ class TextEmbedder(Protocol):
 
 
 def minilm_model_dir() -> Path | None:
-    """Folder of the installed wheel's model files, without importing the package (None if absent)."""
+    """Folder of the model files: ``$ANYSKILL_MINILM_DIR`` if set (a folder with config.json,
+    vocab.txt and model.safetensors, e.g. a copy of the wheel's ``model/``), else the installed
+    wheel's, found without importing the package (None if absent)."""
+    override = os.environ.get("ANYSKILL_MINILM_DIR")
+    if override:
+        folder = Path(override)
+        if not all((folder / f).is_file() for f in ("config.json", "vocab.txt", "model.safetensors")):
+            raise MiniLMNotInstalled(f"ANYSKILL_MINILM_DIR={override} lacks config.json, vocab.txt or model.safetensors")
+        return folder
     spec = importlib.util.find_spec(MINILM_PACKAGE)
     if spec is None or spec.origin is None:
         return None
@@ -181,7 +190,7 @@ class MiniLMEncoder:
         self.max_len = min(int(max_seq_length), int(cfg["max_position_embeddings"]))
         self.tokenizer = _WordPiece(folder / "vocab.txt")
         w = _read_safetensors(folder / "model.safetensors")
-        w = {k.removeprefix("bert."): v.to(self.device) for k, v in w.items()}
+        w = {k.removeprefix("bert."): v.to(self.device, torch.float32 if v.is_floating_point() else v.dtype) for k, v in w.items()}
         self.w = w
 
     def _ln(self, x: Tensor, name: str) -> Tensor:

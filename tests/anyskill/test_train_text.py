@@ -34,6 +34,17 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
         assert (tmp_path / "out" / name).stat().st_size > 0
 
 
+def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default", episode_length=20))
+    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall")
+    cfg = make_hlc_train_cfg(num_steps_per_env=2, save_interval=100)
+    for part in ("actor", "critic"):
+        cfg[part]["hidden_dims"] = [8]
+    runner = train_text(env, cfg, tmp_path / "run", iterations=50, progress=False, max_seconds=0.0)
+    assert runner.current_learning_iteration == 0
+    assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt"]
+
+
 def test_baselines_score_random_and_single_clip_latents():
     from anyskill.learning.train_text import text_baselines
 

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# GPU jobs of the device sessions (docs/gpu.md): run on the lent machine after the staging calls,
+#   bash scripts/device_jobs.sh llc MINUTES [--resume]   train the LLC in /tmp/llc, export it to $OUT
+#   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest /tmp/llc checkpoint -> $OUT
+#   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
+# Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
+set -u
+source /tmp/anyskill-env.sh
+[ -d .dev-minilm ] && export ANYSKILL_MINILM_DIR=$PWD/.dev-minilm
+quiet() { grep -v "^Module \|took .* ms" ; }
+job=$1; shift
+case $job in
+llc)
+  minutes=$1; shift
+  python -m anyskill.cli train-llc --run-dir /tmp/llc --iterations 100000 --max-minutes "$minutes" "$@" 2>&1 | quiet \
+    | grep -E "Learning iteration|Mean reward|Mean episode|style|acc_|fall|Total|time budget|resumed|Error|error|Traceback" \
+    | tail -c 3000000 > "$OUT/train_llc_$(date +%H%M).log"
+  ckpt=$(ls -t /tmp/llc/model_*.pt | head -1)
+  python -m anyskill.cli export-llc "$ckpt" --out /tmp/llc_default.pt 2>&1 | quiet | tail -3
+  cp /tmp/llc_default.pt "$OUT/llc_default.pt"
+  tar czf "$OUT/llc_logs.tgz" -C /tmp/llc --exclude='*.pt' . ;;
+eval-llc)
+  ckpt=$(ls -t /tmp/llc/model_*.pt | head -1)
+  python -m anyskill.cli eval-llc "$ckpt" --out /tmp/llc_eval 2>&1 | quiet | tail -20
+  tar czf "$OUT/llc_eval.tgz" -C /tmp llc_eval ;;
+text)
+  minutes=$1; shift
+  llc=${LLC:-/tmp/llc_default.pt}  # the LLC the llc job exported on this machine
+  mkdir -p /tmp/text
+  mapfile -t texts < <(grep -v '^#' "$ANYSKILL_DATA/texts/paper_instructions.txt" | head -5)
+  for i in "${!texts[@]}"; do  # five runs share the GPU (timings are not single-run timings)
+    python -m anyskill.cli train-text "${texts[$i]}" --scorer offline --max-minutes "$minutes" --run-dir "/tmp/text/$i" --llc "$llc" "$@" \
+      > "/tmp/text/$i.log" 2>&1 &
+  done
+  wait
+  for i in "${!texts[@]}"; do
+    python -m anyskill.cli text-baselines "${texts[$i]}" --scorer offline --llc "$llc" --out "/tmp/text/$i/baselines.json" \
+      > "/tmp/text/$i.baselines.log" 2>&1 &
+  done
+  wait
+  for f in /tmp/text/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done
+  tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' . ;;
+*) echo "unknown job $job"; exit 2 ;;
+esac
