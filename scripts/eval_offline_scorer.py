@@ -5,6 +5,9 @@
 * dev set (``anyskill/data/pose_text_devset.json``): for each (clip, frame), the rank of its own
   instruction among all instructions of the set: top-1 / top-3 accuracy, mean rank, and
   concept-level top-1 (the best instruction describes the same pose in other words);
+* held-out pairs (``anyskill/data/pose_text_heldout.json``, written independently and never used
+  for tuning) ranked the same way, and the combined set (every instruction of both, so more
+  distractors);
 * paraphrases: for each pair of same-meaning texts, the Spearman correlation of their scores
   over every ``frame_stride``-th frame of the listed clips, and the overlap of their top-k frames;
   control pairs (different meanings) give the level to compare against;
@@ -26,7 +29,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
 
 from anyskill.motion import MotionLib  # noqa: E402
-from anyskill.rewards.offline_scorer import OfflineScorer, evaluate_devset, load_devset  # noqa: E402
+from anyskill.rewards.offline_scorer import HELDOUT_PATH, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
 
 
 def _spearman(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -96,14 +99,19 @@ def main() -> None:
         al = lib.all_frames()
         scorer.fit_prior(al.body_pos, al.root_lin_vel, al.root_ang_vel)
     devset = load_devset()
+    heldout = load_devset(HELDOUT_PATH)
     dev = evaluate_devset(scorer, lib, devset)
+    new = evaluate_devset(scorer, lib, heldout)
+    both = evaluate_devset(scorer, lib, dict(pairs=devset["pairs"] + heldout["pairs"]))
     para = paraphrase_check(scorer, lib, devset["paraphrases"])
     if not args.verbose:
-        dev.pop("misses")
+        for r in (dev, new, both):
+            r.pop("misses")
         para.pop("paraphrases")
         para.pop("controls")
     report = dict(space=args.space, prior=not args.no_prior, num_phrases=scorer.captioner.num_phrases,
-                  feature_dim=scorer.dim, scorer_load_s=round(load_s, 2), devset=dev, paraphrase=para)  # fmt: skip
+                  feature_dim=scorer.dim, scorer_load_s=round(load_s, 2), devset=dev, heldout=new, combined=both,
+                  paraphrase=para)  # fmt: skip
     if args.speed:
         report["speed"] = speed(scorer, lib)
     print(json.dumps(report, indent=1))
