@@ -30,6 +30,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .instruction_text import OPPOSITE as _OPPOSITE
+from .instruction_text import named_directions as _named_directions
+from .instruction_text import split_clauses
 from .pose_captioner import PoseCaptioner
 
 __all__ = ["MINILM_PACKAGE", "MiniLMNotInstalled", "TextEmbedder", "MiniLMEncoder", "HashingEmbedder",
@@ -364,17 +367,31 @@ class OfflineScorer:
         return torch.stack([self._text_cache[t] for t in texts])
 
     def text_features(self, texts: Sequence[str]) -> Tensor:
-        """Instructions -> (M, D) unit vectors in the scorer's space."""
-        emb = self.text_embeddings(texts)
-        if self.space == "embedding" or emb.shape[0] == 0:
-            return emb if self.space == "embedding" else torch.zeros(0, self.dim, device=self.device)
-        cos = emb @ self.phrase_embeddings.T  # (M, P)
-        z = (cos - cos.mean(1, keepdim=True)) / cos.std(1, keepdim=True).clamp_min(1e-6)
-        rel = torch.relu(z - self.relevance_z)
+        """Instructions -> (M, D) unit vectors in the scorer's space.
+
+        Posecode space: each clause of the text (:func:`~.instruction_text.split_clauses`) is
+        mapped to its relevant posecodes on its own and the unit clause vectors are summed, so an
+        instruction naming two body parts asks for both. A side named by the clause, else by the
+        whole text, zeroes the posecodes of the other side."""
+        if self.space == "embedding":
+            return self.text_embeddings(texts)
+        out = torch.zeros(len(texts), self.dim, device=self.device)
         for i, t in enumerate(texts):
-            for d in _named_directions(t):
-                rel[i] = rel[i] * self._direction_masks[d]
-        return torch.nn.functional.normalize(rel, dim=-1, eps=1e-8)
+            clauses = split_clauses(t)
+            rel = self._relevance(self.text_embeddings(clauses))  # (C, P)
+            whole = _named_directions(t)
+            for c, clause in enumerate(clauses):
+                for d in _named_directions(clause) or whole:
+                    rel[c] = rel[c] * self._direction_masks[d]
+            out[i] = torch.nn.functional.normalize(rel, dim=-1, eps=1e-8).sum(0)
+        return torch.nn.functional.normalize(out, dim=-1, eps=1e-8)
+
+    def _relevance(self, emb: Tensor) -> Tensor:
+        """Text embeddings (C, E) -> relevance (C, P) >= 0: cosine to each posecode, z-scored over the
+        vocabulary, ReLU above ``relevance_z``."""
+        cos = emb @ self.phrase_embeddings.T
+        z = (cos - cos.mean(1, keepdim=True)) / cos.std(1, keepdim=True).clamp_min(1e-6)
+        return torch.relu(z - self.relevance_z)
 
     def phrase_relevance(self, text: str, top: int = 5) -> list[tuple[str, float]]:
         """The posecodes a text is matched to (posecode space), best first: [(canonical phrase, weight)]."""
@@ -390,17 +407,6 @@ class OfflineScorer:
         """Cosine similarity (N, M) of unit agent features (N, D) and unit text features (M, D)."""
         return agent_features @ text_features.T
 
-
-_OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
-_DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
-                    "backward": {"backward", "backwards"}}  # fmt: skip
-
-
-def _named_directions(text: str) -> list[str]:
-    """Directions the text names without their opposite ("left" xor "right", "forward" xor "backward")."""
-    words = set("".join(c if c.isalpha() else " " for c in text.lower()).split())
-    named = {d for d, ws in _DIRECTION_WORDS.items() if words & ws}
-    return [d for d in named if _OPPOSITE[d] not in named]
 
 
 def load_devset(path: str | Path = DEVSET_PATH) -> dict:

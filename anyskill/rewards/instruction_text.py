@@ -1,0 +1,52 @@
+"""Reading an instruction before it is matched to posecodes: clauses and the directions they name.
+
+A sentence encoder gives one vector per text, so a compound instruction ("balance on your left
+leg with arms spread") is matched to whichever part dominates it. Splitting it into clauses and
+matching each one lets every body part it names count. Sentence encoders also barely separate
+"left" from "right", so the side words are read off the text instead.
+"""
+
+from __future__ import annotations
+
+import re
+
+__all__ = ["OPPOSITE", "split_clauses", "named_directions"]
+
+OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
+_DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
+                    "backward": {"backward", "backwards", "back"}}  # fmt: skip
+_HARD = re.compile(r"[,;:.!?]|\b(?:while|then|with|whilst)\b")  # always a clause boundary
+_AND = re.compile(r"\b(?:and|or)\b")
+
+
+def _words(text: str) -> list[str]:
+    return "".join(c if c.isalpha() else " " for c in text.lower()).split()
+
+
+def split_clauses(text: str) -> list[str]:
+    """Clauses of an instruction: split at punctuation, "with", "while", "then", and at "and" / "or"
+    unless what follows is a single word ("hands and knees", "up and down" stay whole)."""
+    out = []
+    for part in _HARD.split(text):
+        pieces = [p.strip() for p in _AND.split(part)]
+        merged: list[str] = []
+        for p in pieces:
+            if merged and len(_words(p)) < 2:
+                merged[-1] = f"{merged[-1]} and {p}".strip()
+            else:
+                merged.append(p)
+        out += [m for m in merged if _words(m)]
+    return out or [text]
+
+
+def named_directions(text: str) -> list[str]:
+    """Directions the text names without their opposite ("left" xor "right", "forward" xor "backward").
+
+    "back" counts as backward only as a movement word, not as the body part ("arch your back")."""
+    words = _words(text)
+    named = set()
+    for d, ws in _DIRECTION_WORDS.items():
+        for i, w in enumerate(words):
+            if w in ws and not (w == "back" and i > 0 and words[i - 1] in {"your", "the", "his", "her", "my", "a"}):
+                named.add(d)
+    return [d for d in named if OPPOSITE[d] not in named]
