@@ -199,6 +199,12 @@ def _hands_max_z(q: PoseQuantities) -> Tensor:
     return torch.maximum(_z(q, "right_hand"), _z(q, "left_hand"))
 
 
+def _hand_above_shoulder(q: PoseQuantities) -> Tensor:
+    """Either hand clearly above its shoulder: the pose of a wave (a pose scorer cannot see the waving)."""
+    up = lambda side: _gt(_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm"), 0.1, 0.04)  # noqa: E731
+    return torch.maximum(up("right"), up("left")) * _gt(q.pelvis_z, 0.5, 0.05)
+
+
 def _hands_together(q: PoseQuantities) -> Tensor:
     gap = (q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1)
     return _lt(gap, 0.18, 0.03) * _gt(_hands_min_z(q) - q.pelvis_z, 0.0, 0.05)
@@ -266,10 +272,11 @@ def _default_phrases() -> list[Phrase]:
     return [
         Phrase(("a person",), 0.15, lambda q: torch.ones_like(q.pelvis_z)),
         # arms
-        Phrase(("raising both arms above the head", "both hands up high", "arms lifted overhead"), 1.5, both_up),
-        Phrase(("raising the right arm above the head", "right hand up high"), 1.5,
+        Phrase(("raising both arms above the head", "both hands up high", "arms lifted overhead",
+                "both arms stretched straight up"), 1.5, both_up),
+        Phrase(("raising the right arm above the head", "right hand up high", "right arm stretched straight up"), 1.5,
                lambda q: one_up(q, "right", "left"), direction="right"),
-        Phrase(("raising the left arm above the head", "left hand up high"), 1.5,
+        Phrase(("raising the left arm above the head", "left hand up high", "left arm stretched straight up"), 1.5,
                lambda q: one_up(q, "left", "right"), direction="left"),
         Phrase(("arms stretched out to the sides", "arms spread wide in a T pose", "arms held out horizontally"), 1.5,
                lambda q: _arm_out(q, "right") * _arm_out(q, "left")),
@@ -277,6 +284,7 @@ def _default_phrases() -> list[Phrase]:
                lambda q: _arm_forward(q, "right"), direction="right"),
         Phrase(("reaching straight forward with the left arm", "left arm extended in front"), 1.0,
                lambda q: _arm_forward(q, "left"), direction="left"),
+        Phrase(("waving a hand in the air", "a hand raised above the shoulder"), 0.6, _hand_above_shoulder),
         Phrase(("hands clasped together", "holding both hands together"), 0.8, _hands_together),
         Phrase(("fists raised near the face with the elbows bent", "guarding the face with both fists"), 0.8,
                _fists_up),
@@ -286,11 +294,17 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat),
         Phrase(("kneeling on the floor", "on one or both knees"), 1.2, _kneel),
         Phrase(("sitting on the floor", "seated on the ground"), 1.5, _sit),
-        Phrase(("jumping with both feet off the ground", "in the air mid-jump", "hopping up"), 1.5, _airborne),
-        Phrase(("standing on the left leg", "balancing on one leg with the right foot raised"), 1.0,
-               lambda q: _foot_lifted(q, "right")),
-        Phrase(("standing on the right leg", "balancing on one leg with the left foot raised"), 1.0,
-               lambda q: _foot_lifted(q, "left")),
+        Phrase(("jumping with both feet off the ground", "in the air mid-jump", "hopping up", "feet off the ground"),
+               1.5, _airborne),
+        # one-leg stance, named by the standing leg and, separately, by the raised foot (texts use either)
+        Phrase(("standing on the left leg", "balancing on the left foot"), 1.0, lambda q: _foot_lifted(q, "right"),
+               direction="left"),
+        Phrase(("standing on the right leg", "balancing on the right foot"), 1.0, lambda q: _foot_lifted(q, "left"),
+               direction="right"),
+        Phrase(("lifting the right foot off the floor", "right leg raised"), 0.8, lambda q: _foot_lifted(q, "right"),
+               direction="right"),
+        Phrase(("lifting the left foot off the floor", "left leg raised"), 0.8, lambda q: _foot_lifted(q, "left"),
+               direction="left"),
         Phrase(("kicking with the right leg", "right foot kicked up high"), 1.5, lambda q: _kick(q, "right"),
                direction="right"),
         Phrase(("kicking with the left leg", "left foot kicked up high"), 1.5, lambda q: _kick(q, "left"),
@@ -307,7 +321,7 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("leaning forward", "upper body tilted forward"), 0.8, _lean_forward, direction="forward"),
         Phrase(("bending over at the waist", "bowing deeply with the back horizontal", "bending forward"), 1.5,
                _bend_over, direction="forward"),
-        Phrase(("leaning back with the back arched", "bending backward"), 1.2, _lean_back, direction="backward"),
+        Phrase(("leaning back with the back arched", "bending backward", "leaning backward"), 1.2, _lean_back, direction="backward"),
         Phrase(("leaning to the left side", "upper body tilted to the left"), 0.8, lambda q: _lean_side(q, "left"),
                direction="left"),
         Phrase(("leaning to the right side", "upper body tilted to the right"), 0.8, lambda q: _lean_side(q, "right"),

@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from anyskill.rewards import BODY_NAMES, HashingEmbedder, OfflineScorer, PoseCaptioner, minilm_available
-from anyskill.rewards.offline_scorer import MiniLMEncoder, _named_directions, evaluate_devset, load_devset
+from anyskill.rewards.instruction_text import split_clauses
+from anyskill.rewards.offline_scorer import HELDOUT_PATH, MiniLMEncoder, _named_directions, evaluate_devset, load_devset
 
 torch.set_num_threads(1)
 
@@ -54,6 +55,14 @@ def _squat() -> torch.Tensor:
     for side, y in (("right", -0.085), ("left", 0.085)):
         pos[BODY_NAMES.index(f"{side}_shin")] = torch.tensor([0.38, y, 0.37])
         pos[BODY_NAMES.index(f"{side}_foot")] = torch.tensor([0.18, y, 0.01])
+    return pos
+
+
+def _right_foot_up() -> torch.Tensor:
+    """Standing on the left leg, right knee raised to hip height and the shin hanging (foot 0.5 m up)."""
+    pos = _standing()
+    pos[BODY_NAMES.index("right_shin")] = torch.tensor([0.42, -0.085, 0.9])
+    pos[BODY_NAMES.index("right_foot")] = torch.tensor([0.42, -0.085, 0.49])
     return pos
 
 
@@ -175,6 +184,20 @@ class TestScorerInterface:
         assert sorted(_named_directions("walk forward and turn left")) == ["forward", "left"]
         assert _named_directions("look left and right") == []
         assert _named_directions("arch your back") == []
+        assert _named_directions("step back") == ["backward"]
+
+    def test_clauses(self):
+        assert split_clauses("balance on your left leg with arms spread") == ["balance on your left leg", "arms spread"]
+        assert split_clauses("sit down, bent torso, legs folded at knees") == ["sit down", "bent torso",
+                                                                              "legs folded at knees"]  # fmt: skip
+        assert split_clauses("move forward on hands and knees") == ["move forward on hands and knees"]
+        assert split_clauses("jump and kick in the air") == ["jump", "kick in the air"]
+        assert split_clauses("squat") == ["squat"]
+
+    def test_one_leg_stance_names_both_legs(self):
+        a = _active(PoseCaptioner(), _right_foot_up()[None])
+        assert a["standing on the left leg"] > 0.9 and a["lifting the right foot off the floor"] > 0.9
+        assert a["standing on the right leg"] < 0.05 and a["lifting the left foot off the floor"] < 0.05
 
 
 @needs_minilm
@@ -206,6 +229,21 @@ class TestMiniLM:
         assert int(s[:, 0].argmax()) == 1 and int(s[:, 1].argmax()) == 1
         assert int(s[:, 2].argmax()) == 2 and int(s[:, 3].argmax()) == 2
 
+    def test_pose_ranks_its_instruction_first(self):
+        """Each hand-built pose scores its own instruction above the others (the reward must separate them)."""
+        sc = OfflineScorer(embedder=TestMiniLM._encoder())
+        poses = torch.stack((_arms_up(), _squat(), _right_foot_up()))
+        texts = ["raise both arms", "squat down", "stand on your left leg", "stand on your right leg"]
+        s = sc.similarity(sc.features_from_state(poses), sc.text_features(texts))
+        assert s[1, 1] > s[1, 0] and s[0, 0] > s[0, 1]  # squat frame: "squat" above "raise both arms", and back
+        assert s[2, 2] > s[2, 3]  # the side of the standing leg is read from the text
+
+    def test_compound_instruction_asks_for_both_parts(self):
+        sc = OfflineScorer(embedder=TestMiniLM._encoder())
+        top = [p for p, _ in sc.phrase_relevance("stand on your left leg with your arms out to the sides", top=4)]
+        assert "standing on the left leg" in top and "arms stretched out to the sides" in top
+        assert "standing on the right leg" not in top
+
     _enc = None
 
     @staticmethod
@@ -234,16 +272,25 @@ class TestDevSet:
         for p in d["pairs"]:
             assert 0 <= p["frame"] < int(lib.num_frames[lib.clip_names.index(p["clip"])])
 
-    def test_accuracy_above_measured_bound(self, lib):
+    def test_heldout_is_well_formed_and_new(self, lib):
+        dev, new = load_devset()["pairs"], load_devset(HELDOUT_PATH)["pairs"]
+        assert len(new) >= 30
+        assert not {p["instruction"] for p in new} & {p["instruction"] for p in dev}
+        assert not {(p["clip"], p["frame"]) for p in new} & {(p["clip"], p["frame"]) for p in dev}
+        for p in new:
+            assert 0 <= p["frame"] < int(lib.num_frames[lib.clip_names.index(p["clip"])])
+
+    @pytest.mark.parametrize("which", ["devset", "heldout"])
+    def test_accuracy_above_measured_bound(self, lib, which):
         sc = OfflineScorer(embedder=TestMiniLM._encoder())
         al = lib.all_frames()
         sc.fit_prior(al.body_pos, al.root_lin_vel, al.root_ang_vel)
-        r = evaluate_devset(sc, lib)
-        assert r["top1"] >= TOP1_BOUND and r["top3"] >= TOP3_BOUND
+        r = evaluate_devset(sc, lib, load_devset() if which == "devset" else load_devset(HELDOUT_PATH))
+        assert r["top1"] >= BOUNDS[which][0] and r["top3"] >= BOUNDS[which][1]
         chance = 1.0 / r["num_pairs"]
         assert r["top1"] > 10 * chance
 
 
-# measured by scripts/eval_offline_scorer.py (posecode space, prior, relevance_z 0.5): top-1 0.458, top-3 0.771
-TOP1_BOUND = 0.40
-TOP3_BOUND = 0.70
+# measured by scripts/eval_offline_scorer.py (posecode space, prior, relevance_z 0.5):
+# dev set top-1 0.479, top-3 0.771; held-out top-1 0.541, top-3 0.865 (bounds leave a few pairs of slack)
+BOUNDS = {"devset": (0.42, 0.70), "heldout": (0.45, 0.78)}
