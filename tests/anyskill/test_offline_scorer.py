@@ -294,3 +294,18 @@ class TestDevSet:
 # measured by scripts/eval_offline_scorer.py (posecode space, prior, relevance_z 0.5):
 # dev set top-1 0.479, top-3 0.771; held-out top-1 0.541, top-3 0.865 (bounds leave a few pairs of slack)
 BOUNDS = {"devset": (0.42, 0.70), "heldout": (0.45, 0.78)}
+
+
+def test_empty_and_over_long_texts_are_refused_by_name():
+    import pytest
+
+    from anyskill.rewards.offline_scorer import minilm_available
+
+    if not minilm_available():
+        pytest.skip("MiniLM weights not installed")
+    scorer = OfflineScorer()
+    with pytest.raises(ValueError, match="empty"):
+        scorer.text_features(["  "])
+    with pytest.raises(ValueError, match="context of 256"):
+        scorer.text_features(["raise both arms " * 100])
+    assert scorer.text_features(["raise both arms"]).shape == (1, scorer.dim)
