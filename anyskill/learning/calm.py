@@ -156,7 +156,7 @@ class CALM(PPO):
         valid = self._policy_valid.nonzero(as_tuple=False).flatten()
         if valid.numel() == 0:
             valid = torch.arange(self._policy_valid.numel(), device=self.device)
-        totals: dict[str, float] = {}
+        totals: dict[str, torch.Tensor] = {}
         for _ in range(self.discriminator_updates):
             n = min(self.discriminator_batch_size, valid.numel())
             idx = valid[torch.randint(valid.numel(), (n,), device=self.device)]
@@ -182,9 +182,9 @@ class CALM(PPO):
                 reduce_gradients_in_buckets(self._calm_parameters(), self.gpu_world_size, self.grad_reduce_bucket_mb)
             self.calm_optimizer.step()
             stats = {"disc": disc_loss, "grad_penalty": gp, "disc_logit_weights": logit_reg, "align": align, "uniform": uniform, **acc}
-            for key, value in stats.items():
-                totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.discriminator_updates
-        return totals
+            for key, value in stats.items():  # summed on the device: one host sync per update, not per value
+                totals[key] = totals.get(key, 0.0) + value.detach() / self.discriminator_updates
+        return {key: float(value) for key, value in zip(totals, torch.stack(list(totals.values())).tolist())}
 
     def update(self) -> dict[str, float]:
         if self._deadline_passed():
