@@ -3,10 +3,12 @@
 #   bash scripts/device_jobs.sh llc MINUTES [--resume]   train the LLC in /tmp/llc, export it to $OUT
 #   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest /tmp/llc checkpoint -> $OUT
 #   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
+#   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
 set -u
 source /tmp/anyskill-env.sh
-[ -d .dev-minilm ] && export ANYSKILL_MINILM_DIR=$PWD/.dev-minilm
+# MiniLM's files (docs/gpu.md), carried once: `cp -r .dev-minilm /tmp/minilm`
+for d in /tmp/minilm "$PWD/.dev-minilm"; do [ -f "$d/model.safetensors" ] && export ANYSKILL_MINILM_DIR=$d && break; done
 quiet() { grep -v "^Module \|took .* ms" ; }
 job=$1; shift
 case $job in
@@ -40,5 +42,9 @@ text)
   wait
   for f in /tmp/text/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done
   tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' . ;;
+finish)
+  bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &
+  bash "$0" text "$@"
+  wait ;;
 *) echo "unknown job $job"; exit 2 ;;
 esac
