@@ -217,12 +217,35 @@ def _cmd_eval_llc(args) -> None:
 
     device = resolve_device(args.device)
     ckpt = Path(args.checkpoint)
-    runner = _llc_runner_from_checkpoint(ckpt, device, args.num_envs or (256 if device.startswith("cuda") else 8))
+    num_envs = args.num_envs or (256 if device.startswith("cuda") else 8)
+    if ckpt.is_file() and ckpt.stat().st_size < 2**30 and _is_exported_llc(ckpt):  # a shipped / exported LLC
+        from .learning.evaluate_llc import frozen_llc_runner
+        from .motion import MotionLib
+        from .tasks.llc_calm import make_config
+
+        env_cfg, latent_cfg, _ = make_config(num_envs=num_envs, device=device)
+        runner = frozen_llc_runner(ckpt, env_cfg, latent_cfg, MotionLib(device=device))
+        run_dir = Path(args.run_dir) if args.run_dir else None
+    else:
+        runner = _llc_runner_from_checkpoint(ckpt, device, num_envs)
+        run_dir = ckpt.parent
     out = Path(args.out or ckpt.parent / "eval")
     metrics = evaluate_llc(runner, out, episode_seconds=args.episode_seconds, fidelity_seconds=args.fidelity_seconds,
-                           run_dir=ckpt.parent)
+                           run_dir=run_dir)
     print(json.dumps(metrics, indent=2))
     print(f"wrote {out}/eval.json, {out}/llc_grid.gif" + (f", {out}/curves.png" if (out / "curves.png").exists() else ""))
+
+
+def _is_exported_llc(path: Path) -> bool:
+    import torch
+
+    from .learning.frozen_llc import FORMAT
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # a training checkpoint (pickled objects) or not a torch file
+        return False
+    return isinstance(blob, dict) and blob.get("format") == FORMAT
 
 
 def _llc_runner_from_checkpoint(ckpt: Path, device: str, num_envs: int):
@@ -393,7 +416,9 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_cmd_train_llc)
 
     p = sub.add_parser("eval-llc", help="fall rate, latent retrieval, a video grid and curves of an LLC checkpoint")
-    p.add_argument("checkpoint", help="model_*.pt of a train-llc run (its config.json beside it is used)")
+    p.add_argument("checkpoint", help="model_*.pt of a train-llc run (its config.json beside it is used), or an "
+                                      "exported LLC such as models/llc_default.pt")
+    p.add_argument("--run-dir", default=None, help="for an exported LLC: the training run whose logs to plot")
     p.add_argument("--device", default=None)
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 256 on GPU, 8 on CPU)")
     p.add_argument("--episode-seconds", type=float, default=10.0)

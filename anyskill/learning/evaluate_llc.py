@@ -19,7 +19,7 @@ from types import SimpleNamespace
 import torch
 import torch.nn.functional as F
 
-__all__ = ["load_llc_runner", "evaluate_llc"]
+__all__ = ["load_llc_runner", "frozen_llc_runner", "evaluate_llc"]
 
 CURVE_TAGS = ["Train/mean_episode_length", "/style_reward", "/fall_rate", "Loss/disc", "Loss/acc_real", "Loss/acc_policy",
               "Loss/acc_mismatch", "Loss/grad_penalty", "Loss/align", "Loss/uniform", "Loss/value", "Perf/total_fps"]
@@ -43,6 +43,24 @@ def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg
     runner.load(str(checkpoint), map_location=env.device)
     runner.alg.eval_mode()
     return runner
+
+
+def frozen_llc_runner(path: str | Path, env_cfg, latent_cfg: dict, motion_lib):
+    """What ``evaluate_llc`` needs (env, encoder, motion features, inference policy) from an
+    exported LLC file (``export-llc``), so a shipped LLC is measured without its training checkpoint."""
+    from ..envs import HumanoidEnv, LatentEnv
+    from .frozen_llc import FrozenLLC
+    from .motion_features import MotionFeatures
+
+    base = HumanoidEnv(env_cfg, motion_lib=motion_lib)
+    frozen = FrozenLLC(path, device=base.device)
+    frozen.check_env(base)
+    if list(motion_lib.clip_names) != list(frozen.clip_names):
+        raise ValueError(f"{path}: LLC was exported with {len(frozen.clip_names)} clips, the motion library has "
+                         f"{len(motion_lib.clip_names)} (or another order)")
+    env = LatentEnv(base, **dict(latent_cfg, latent_dim=frozen.latent_dim))
+    alg = SimpleNamespace(motion=MotionFeatures(motion_lib, base, device=base.device), encoder=frozen.encoder)
+    return SimpleNamespace(env=env, alg=alg, get_inference_policy=lambda device=None: frozen.policy)
 
 
 def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
