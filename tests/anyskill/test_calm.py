@@ -162,3 +162,13 @@ class TestTinyTraining:
         torch.testing.assert_close(got, want, atol=2e-2, rtol=2e-2)  # float16 weights
         assert llc.latents.shape[1] == llc.latent_dim == 64 and set(llc.latent_clip.tolist()) == {0, 1, 2}
         torch.testing.assert_close(llc.latents.norm(dim=-1), torch.ones(len(llc.latents)))
+
+        # the exported file is measured the same way (eval-llc on a shipped LLC), and refuses other clips
+        from anyskill.learning.evaluate_llc import frozen_llc_runner
+
+        frozen_runner = frozen_llc_runner(path, env_cfg, latent_cfg, motion_lib)
+        again = evaluate_llc(frozen_runner, tmp_path / "eval_frozen", episode_seconds=0.5, fidelity_seconds=1.0, num_videos=2)
+        assert again["num_clips"] == 3 and again["top5_retrieval"] == 1.0 and 0.0 <= again["fall_rate"] <= 1.0
+        assert (tmp_path / "eval_frozen" / "llc_grid.gif").stat().st_size > 0
+        with pytest.raises(ValueError, match="clips"):
+            frozen_llc_runner(path, env_cfg, latent_cfg, MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz"]))
