@@ -7,7 +7,9 @@ writes:
 - ``scores.json``: the similarity score (100 x cosine of the agent's features and the text's,
   per frame, as the paper's tables; the scorer is named), episode lengths, fall rate;
 - ``states.npz``: per-frame body positions and rotations (xyzw) of the evaluation episodes,
-  canonical body order, (worlds, frames, bodies, 3 / 4), plus per-HLC-step similarity;
+  canonical body order, (worlds, frames, bodies, 3 / 4), plus per-HLC-step similarity; a world's
+  frames past ``num_frames`` (the start and every LLC step but the last) are after its episode
+  ended (the last recorded one is its reset state);
 - ``best_episode.gif``: the world with the highest mean similarity, rendered from the
   training camera; ``curves.png``: reward and similarity curves; the checkpoints and logs.
 """
@@ -253,10 +255,11 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     tmp = out_dir / "states.tmp.npz"
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),
                         similarity=sim.cpu().numpy(), episode_length_hlc_steps=lengths.cpu().numpy(),
+                        num_frames=(lengths * env.cfg_hlc.llc_steps).cpu().numpy(),
                         body_names=np.array(env.env.spec.body_names))
     os.replace(tmp, out_dir / "states.npz")
     if renderer is not None:
-        t_end = int(lengths[best]) * env.cfg_hlc.llc_steps + 1
+        t_end = int(lengths[best]) * env.cfg_hlc.llc_steps  # the frame after the last step is the reset state
         images = [renderer.render_poses(frames[best, t : t + 64]).clone() for t in range(0, t_end, 64)]
         video = (torch.cat(images)[:t_end].clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
         imageio.mimsave(out_dir / "best_episode.gif", list(video), duration=1000.0 / fps, loop=0)

@@ -30,6 +30,8 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     assert states["body_pos"].shape[0] == 4 and states["body_pos"].shape[2:] == (15, 3)
     assert states["body_rot"].shape[2:] == (15, 4) and list(states["body_names"])[0] == "pelvis"
     np.testing.assert_allclose(np.linalg.norm(states["body_rot"], axis=-1), 1.0, atol=1e-5)
+    np.testing.assert_array_equal(states["num_frames"], 5 * states["episode_length_hlc_steps"])
+    assert states["num_frames"].max() < states["body_pos"].shape[1]
     for name in ("best_episode.gif", "curves.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
 
