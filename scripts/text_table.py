@@ -17,12 +17,13 @@ def main(root: str = "runs/text_table") -> None:
         s, b = json.loads(scores.read_text()), json.loads(base.read_text())
         rows.append({"text": s["text"], "trained": s["similarity_score"], "random_latent": b["random_latent_score"],
                      "best_clip_latent": b["best_clip_latent_score"], "best_clip": b["best_clip"],
-                     "fall_rate": s["fall_rate"], "worlds": s["num_worlds"], "scorer": s["scorer"]})
-    print("| instruction | trained HLC | random latents | best single clip latent (clip) | HLC fall rate |")
-    print("| --- | --- | --- | --- | --- |")
+                     "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
+                     "worlds": s["num_worlds"], "scorer": s["scorer"]})
+    print("| instruction | trained HLC | random latents | best single clip latent (clip) | HLC episode (HLC steps) | HLC fall rate |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['text']} | {r['trained']:.2f} | {r['random_latent']:.2f} | {r['best_clip_latent']:.2f} "
-              f"({r['best_clip'].removesuffix('.npz')}) | {r['fall_rate']:.2f} |")
+              f"({r['best_clip'].removesuffix('.npz')}) | {r['episode_hlc_steps']:.0f} | {r['fall_rate']:.2f} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 
