@@ -18,3 +18,18 @@ def test_bench_render_compares_with_newtons_camera():
     for row in out["results"]:
         assert row["ours_shadows_images_per_s"] > 0 and row["newton_camera_images_per_s"] > 0 and row["ours_over_newton"] > 0
     assert out["shapes_per_world"] == 18
+
+
+
+def test_seconds_to_plateau_is_when_the_smoothed_similarity_covers_most_of_its_rise():
+    import math
+
+    from anyskill.bench import seconds_to_plateau
+
+    # similarity jumps from 0.1 to 0.3 at t = 10 s and stays; the EMA (0.9 per step) then covers
+    # 90% of the 0.2 rise after n steps with 0.9**n <= 0.1 (+ the small shortfall of its maximum)
+    history = [(float(t), t, 0.1 if t < 10 else 0.3) for t in range(200)]
+    n = math.ceil(math.log(0.1) / math.log(0.9))  # 22
+    assert seconds_to_plateau(history) in (9.0 + n, 10.0 + n)
+    assert seconds_to_plateau([(float(t), t, 0.2) for t in range(5)]) == 0.0  # no rise: the start is the plateau
+    assert seconds_to_plateau([]) is None
