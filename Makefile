@@ -69,7 +69,7 @@ BENCH_TEXT_ARGS ?= --compare-projection
 bench-text: $(STAMP)
 	$(PY) -m anyskill.cli bench-text $(BENCH_TEXT_ARGS)
 
-# One instruction -> a trained high-level policy (needs the exported LLC, models/llc_default.pt, not shipped yet).
+# One instruction -> a trained high-level policy on the shipped LLC (models/llc_default.pt; --llc PATH for another).
 TEXT ?=
 TEXT_ARGS ?=
 train-text: $(STAMP)
