@@ -103,12 +103,11 @@ class ClipScorer:
     @torch.no_grad()
     def text_features(self, texts: Sequence[str]) -> Tensor:
         """(M, D) unit text features; empty or too-long texts are refused by name."""
+        from .instruction_text import check_instruction
+
+        count = (lambda t: len(self.tokenizer.encode(t)) + 2) if hasattr(self.tokenizer, "encode") else None  # + start, end
         for t in texts:
-            if not t or not t.strip():
-                raise ValueError("the instruction text is empty")
-            n = len(self.tokenizer.encode(t)) + 2 if hasattr(self.tokenizer, "encode") else 0
-            if n > self.context_length:
-                raise ValueError(f"text {t[:40]!r}... has {n} tokens, more than CLIP's context of {self.context_length}")
+            check_instruction(t, count, self.context_length, "CLIP")
         tokens = self.tokenizer(list(texts)).to(self.device)
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             feats = self.model.encode_text(tokens)

@@ -10,13 +10,24 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["OPPOSITE", "split_clauses", "named_directions"]
+__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions"]
 
 OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
 _DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
                     "backward": {"backward", "backwards", "back"}}  # fmt: skip
 _HARD = re.compile(r"[,;:.!?]|\b(?:while|then|with|whilst)\b")  # always a clause boundary
 _AND = re.compile(r"\b(?:and|or)\b")
+
+
+def check_instruction(text: str, count_tokens=None, context: int | None = None, model: str = "the text encoder") -> None:
+    """Refuse an empty text, and one longer than ``model`` reads (``count_tokens(text)`` tokens
+    against ``context``), which would otherwise be cut silently; the error names the text."""
+    if not text or not text.strip():
+        raise ValueError("the instruction text is empty")
+    if count_tokens is not None and context is not None:
+        n = count_tokens(text)
+        if n > context:
+            raise ValueError(f"text {text[:40]!r}... has {n} tokens, more than {model}'s context of {context}")
 
 
 def _words(text: str) -> list[str]:

@@ -32,7 +32,7 @@ from torch import Tensor
 
 from .instruction_text import OPPOSITE as _OPPOSITE
 from .instruction_text import named_directions as _named_directions
-from .instruction_text import split_clauses
+from .instruction_text import check_instruction, split_clauses
 from .pose_captioner import PoseCaptioner
 
 __all__ = ["MINILM_PACKAGE", "MiniLMNotInstalled", "TextEmbedder", "MiniLMEncoder", "HashingEmbedder",
@@ -373,8 +373,10 @@ class OfflineScorer:
         mapped to its relevant posecodes on its own and the unit clause vectors are summed, so an
         instruction naming two body parts asks for both. A side named by the clause, else by the
         whole text, zeroes the posecodes of the other side."""
+        tok, limit = getattr(self.embedder, "tokenizer", None), getattr(self.embedder, "max_len", None)
+        count = (lambda t: len(tok.encode(t, 10**9))) if tok is not None else None
         for t in texts:
-            self._check_text(t)
+            check_instruction(t, count, limit, "MiniLM")
         if self.space == "embedding":
             return self.text_embeddings(texts)
         out = torch.zeros(len(texts), self.dim, device=self.device)
@@ -387,16 +389,6 @@ class OfflineScorer:
                     rel[c] = rel[c] * self._direction_masks[d]
             out[i] = torch.nn.functional.normalize(rel, dim=-1, eps=1e-8).sum(0)
         return torch.nn.functional.normalize(out, dim=-1, eps=1e-8)
-
-    def _check_text(self, text: str) -> None:
-        """Refuse an empty text, and one longer than the encoder reads (it would be cut silently)."""
-        if not text or not text.strip():
-            raise ValueError("the instruction text is empty")
-        tok, limit = getattr(self.embedder, "tokenizer", None), getattr(self.embedder, "max_len", None)
-        if tok is not None and limit is not None:
-            n = len(tok.encode(text, 10**9))
-            if n > limit:
-                raise ValueError(f"text {text[:40]!r}... has {n} tokens, more than MiniLM's context of {limit}")
 
     def _relevance(self, emb: Tensor) -> Tensor:
         """Text embeddings (C, E) -> relevance (C, P) >= 0: cosine to each posecode, z-scored over the
