@@ -282,14 +282,14 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
     iterations score with the real scorer before the state-projection MLP takes over."""
     import tempfile
 
-    from .learning.train_text import build_text_env, make_hlc_train_cfg, train_text
+    from .learning.train_text import build_text_env, default_projection_warmup, make_hlc_train_cfg, train_text
 
     env, _, scorer_name, _ = build_text_env(text, llc=llc, scorer_kind=scorer, clip_checkpoint=clip_checkpoint,
                                             reward="cosine", early_termination=True, num_envs=num_envs, device=device)
     cfg = make_hlc_train_cfg()
     with tempfile.TemporaryDirectory() as tmp:
         runner = train_text(env, cfg, run_dir or tmp, iterations=iterations, progress=False, max_seconds=max_seconds,
-                            projection_warmup=max(1, iterations // 5) if projection else None)
+                            projection_warmup=default_projection_warmup(iterations) if projection else None)
     hist = runner.text_history
     seconds = hist[-1][0]
     hlc_steps = len(hist) * cfg["num_steps_per_env"] * env.num_envs

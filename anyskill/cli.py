@@ -100,13 +100,18 @@ def _simulate_tracking(lib, frames):
     return np.stack([frames.body_pos.cpu().numpy(), torch.stack(sim_pos).cpu().numpy()], axis=1)
 
 
+def _seconds(minutes: float | None) -> float | None:
+    return None if minutes is None else 60 * minutes
+
+
 def _slug(text: str) -> str:
     keep = "".join(c if c.isalnum() else "_" for c in text.lower()).strip("_")
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
 
 
 def _cmd_train_text(args) -> None:
-    from .learning.train_text import build_text_env, evaluate_text_policy, make_hlc_train_cfg, train_text
+    from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
+                                      make_hlc_train_cfg, train_text)
 
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
@@ -117,12 +122,10 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection}
     _write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
-    warmup = None
-    if args.projection:
-        warmup = args.projection_warmup or max(1, args.iterations // 5)
+    warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
     runner = train_text(env, make_hlc_train_cfg(), run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
-                        max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
+                        max_seconds=_seconds(args.max_minutes))
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
@@ -179,7 +182,7 @@ def _cmd_bench_text(args) -> None:
 
     results = [bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
                           num_envs=args.num_envs, iterations=args.iterations,
-                          max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
+                          max_seconds=_seconds(args.max_minutes),
                           projection=projection, device=args.device)
                for projection in ((False, True) if args.compare_projection else (args.projection,))]
     for r in results:
@@ -218,7 +221,7 @@ def _cmd_eval_llc(args) -> None:
     device = resolve_device(args.device)
     ckpt = Path(args.checkpoint)
     num_envs = args.num_envs or (256 if device.startswith("cuda") else 8)
-    if ckpt.is_file() and ckpt.stat().st_size < 2**30 and _is_exported_llc(ckpt):  # a shipped / exported LLC
+    if ckpt.is_file() and _is_exported_llc(ckpt):  # a shipped / exported LLC
         from .learning.evaluate_llc import frozen_llc_runner
         from .motion import MotionLib
         from .tasks.llc_calm import make_config
@@ -242,7 +245,7 @@ def _is_exported_llc(path: Path) -> bool:
     from .learning.frozen_llc import FORMAT
 
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        blob = torch.load(path, map_location="cpu", weights_only=True, mmap=True)  # tensors stay on disk
     except Exception:  # a training checkpoint (pickled objects) or not a torch file
         return False
     return isinstance(blob, dict) and blob.get("format") == FORMAT
@@ -286,7 +289,7 @@ def _cmd_train_llc(args) -> None:
     motion_lib = MotionLib(device=device)
     run_dir = Path(args.run_dir)
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
-                       resume=args.resume, max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
+                       resume=args.resume, max_seconds=_seconds(args.max_minutes))
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
 
 

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DEFAULT_LLC", "build_text_env", "make_hlc_train_cfg", "train_text", "run_text_episode", "text_baselines",
-           "evaluate_text_policy"]
+__all__ = ["DEFAULT_LLC", "build_text_env", "make_hlc_train_cfg", "default_projection_warmup", "train_text",
+           "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
 """The exported LLC that train-text loads by default, relative to the checkout."""
@@ -78,6 +78,11 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
                   "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
         "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True},
     }
+
+
+def default_projection_warmup(iterations: int) -> int:
+    """Iterations scored with the real scorer before the state projection takes over: a fifth."""
+    return max(1, iterations // 5)
 
 
 class _TimeUp(Exception):
