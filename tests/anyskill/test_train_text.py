@@ -13,15 +13,26 @@ from anyskill.sim import SimConfig
 from tests.anyskill.test_hlc_env import CountingLLC, HeadHeightScorer
 
 
-def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
-    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=4, device="cpu"), reset_mode="default", episode_length=20))
-    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall")
-    cfg = make_hlc_train_cfg(num_steps_per_env=4, save_interval=1)
+def _stand_in_env(num_worlds: int, episode_length: int = 20, llc=None) -> HLCEnv:
+    """HLCEnv on the CPU with the stand-in LLC and the head-height scorer."""
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=num_worlds, device="cpu"), reset_mode="default",
+                                 episode_length=episode_length))
+    return HLCEnv(base, llc or CountingLLC(), HeadHeightScorer(), "stand tall")
+
+
+def _tiny_cfg(num_steps_per_env: int, save_interval: int, hidden: int) -> dict:
+    cfg = make_hlc_train_cfg(num_steps_per_env=num_steps_per_env, save_interval=save_interval)
     for part in ("actor", "critic"):
-        cfg[part]["hidden_dims"] = [16]
+        cfg[part]["hidden_dims"] = [hidden]
+    return cfg
+
+
+def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
+    env = _stand_in_env(4)
+    cfg = _tiny_cfg(4, save_interval=1, hidden=16)
     runner = train_text(env, cfg, tmp_path / "run", iterations=2, progress=False)
     assert (tmp_path / "run" / "model_1.pt").is_file()
-    renderer = BatchRenderer(base.sim, CameraConfig(width=32, height=32))
+    renderer = BatchRenderer(env.env.sim, CameraConfig(width=32, height=32))
     scores = evaluate_text_policy(runner, tmp_path / "out", scorer_name="head-height stand-in", renderer=renderer)
     saved = json.loads((tmp_path / "out" / "scores.json").read_text())
     assert saved == scores and saved["scorer"] == "head-height stand-in"
@@ -37,11 +48,8 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
 
 
 def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
-    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default", episode_length=20))
-    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall")
-    cfg = make_hlc_train_cfg(num_steps_per_env=2, save_interval=100)
-    for part in ("actor", "critic"):
-        cfg[part]["hidden_dims"] = [8]
+    env = _stand_in_env(2)
+    cfg = _tiny_cfg(2, save_interval=100, hidden=8)
     runner = train_text(env, cfg, tmp_path / "run", iterations=50, progress=False, max_seconds=0.0)
     assert runner.current_learning_iteration == 0
     assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt"]
@@ -50,9 +58,8 @@ def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
 def test_baselines_score_random_and_single_clip_latents():
     from anyskill.learning.train_text import text_baselines
 
-    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=3, device="cpu"), reset_mode="default", episode_length=10))
     llc = CountingLLC()
-    env = HLCEnv(base, llc, HeadHeightScorer(), "stand tall")
+    env = _stand_in_env(3, episode_length=10, llc=llc)
     out = text_baselines(env)
     assert out["best_clip"] in llc.clip_names
     assert 0 < out["random_latent_score"] <= 100 and 0 < out["best_clip_latent_score"] <= 100
