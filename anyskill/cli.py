@@ -277,7 +277,7 @@ def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
     from .sim import resolve_device
-    from .tasks.llc_calm import make_config
+    from .tasks.llc_calm import apply_overrides, make_config
 
     device = resolve_device(args.device)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
@@ -286,8 +286,12 @@ def _cmd_train_llc(args) -> None:
     env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed)
     if args.save_interval:
         train_cfg["save_interval"] = args.save_interval
-    motion_lib = MotionLib(device=device)
     run_dir = Path(args.run_dir)
+    overrides = args.set
+    if args.resume and overrides is None and (run_dir / "config.json").is_file():  # a resumed run keeps its --set
+        overrides = json.loads((run_dir / "config.json").read_text()).get("train", {}).get("overrides")
+    train_cfg["overrides"] = apply_overrides(train_cfg, overrides or [])
+    motion_lib = MotionLib(device=device)
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
                        resume=args.resume, max_seconds=_seconds(args.max_minutes))
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
@@ -416,6 +420,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--save-interval", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
+                   help="override a training config key, e.g. --set algorithm.learning_rate=1e-4 (repeatable; "
+                        "a resumed run reuses its own)")
     p.set_defaults(func=_cmd_train_llc)
 
     p = sub.add_parser("eval-llc", help="fall rate, latent retrieval, a video grid and curves of an LLC checkpoint")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU jobs of the device sessions (docs/gpu.md): run on the lent machine after the staging calls,
-#   bash scripts/device_jobs.sh llc MINUTES [--resume]   train the LLC in /tmp/llc, export it to $OUT
-#   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest /tmp/llc checkpoint -> $OUT
+#   bash scripts/device_jobs.sh llc MINUTES [ARGS]       train the LLC in $RUN (default /tmp/llc; ARGS go to
+#                                                        train-llc: --resume, --set K=V), export it to $OUT
+#   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest $RUN checkpoint -> $OUT
 #   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
 #   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
@@ -11,23 +12,24 @@ source /tmp/anyskill-env.sh
 for d in /tmp/minilm "$PWD/.dev-minilm"; do [ -f "$d/model.safetensors" ] && export ANYSKILL_MINILM_DIR=$d && break; done
 quiet() { grep -v "^Module \|took .* ms" ; }
 job=$1; shift
+RUN=${RUN:-/tmp/llc}; name=$(basename "$RUN")
 case $job in
 llc)
   minutes=$1; shift
-  python -m anyskill.cli train-llc --run-dir /tmp/llc --iterations 100000 --max-minutes "$minutes" "$@" 2>&1 | quiet \
+  python -m anyskill.cli train-llc --run-dir "$RUN" --iterations 100000 --max-minutes "$minutes" "$@" 2>&1 | quiet \
     | grep -E "Learning iteration|Mean reward|Mean episode|style|acc_|fall|Total|time budget|resumed|Error|error|Traceback" \
-    | tail -c 3000000 > "$OUT/train_llc_$(date +%H%M).log"
-  ckpt=$(ls -t /tmp/llc/model_*.pt | head -1)
-  python -m anyskill.cli export-llc "$ckpt" --out /tmp/llc_default.pt 2>&1 | quiet | tail -3
-  cp /tmp/llc_default.pt "$OUT/llc_default.pt"
-  tar czf "$OUT/llc_logs.tgz" -C /tmp/llc --exclude='*.pt' . ;;
+    | tail -c 3000000 > "$OUT/${name}_train_$(date +%H%M).log"
+  ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
+  python -m anyskill.cli export-llc "$ckpt" --out "$RUN.export.pt" 2>&1 | quiet | tail -3
+  cp "$RUN.export.pt" "$OUT/${name}_export.pt"
+  tar czf "$OUT/${name}_logs.tgz" -C "$RUN" --exclude='*.pt' . ;;
 eval-llc)
-  ckpt=$(ls -t /tmp/llc/model_*.pt | head -1)
-  python -m anyskill.cli eval-llc "$ckpt" --out /tmp/llc_eval 2>&1 | quiet | tail -20
-  tar czf "$OUT/llc_eval.tgz" -C /tmp llc_eval ;;
+  ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
+  python -m anyskill.cli eval-llc "$ckpt" --out "$RUN.eval" 2>&1 | quiet | tail -20
+  tar czf "$OUT/${name}_eval.tgz" -C "$(dirname "$RUN")" "$name.eval" ;;
 text)
   minutes=$1; shift
-  llc=${LLC:-/tmp/llc_default.pt}  # the LLC the llc job exported on this machine
+  llc=${LLC:-$RUN.export.pt}  # the LLC the llc job exported on this machine
   mkdir -p /tmp/text
   mapfile -t texts < <(grep -v '^#' "$ANYSKILL_DATA/texts/paper_instructions.txt" | head -5)
   for i in "${!texts[@]}"; do  # five runs share the GPU (timings are not single-run timings)

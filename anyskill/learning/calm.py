@@ -165,12 +165,14 @@ class CALM(PPO):
             z_real = z_a.detach()
             mismatch_z = torch.roll(z_real, 1, 0)
             same = clips == torch.roll(clips, 1, 0)
-            real = real.requires_grad_(True)
-            logit_real = self.discriminator(real, z_real)
+            # the penalty is on D's normalised inputs (as AMP's): on raw features it weighed each by
+            # 1/std^2, on average 120x, and most on the features that vary least
+            real_x = self.discriminator.normalize(real).requires_grad_(True)
+            logit_real = self.discriminator.logit(real_x, z_real)
             logit_policy = self.discriminator(self._policy_windows[idx], self._policy_latents[idx])
-            logit_mismatch = self.discriminator(real.detach()[~same], mismatch_z[~same])
+            logit_mismatch = self.discriminator.logit(real_x.detach()[~same], mismatch_z[~same])
             disc_loss, acc = L.ternary_discriminator_loss(logit_real, logit_policy, logit_mismatch)
-            gp = L.gradient_penalty(logit_real, real)
+            gp = L.gradient_penalty(logit_real, real_x)
             align = L.alignment_loss(z_a, z_b)
             uniform = L.uniformity_loss(z_a)
             logit_reg, weight_decay = L.discriminator_weight_penalties(self.discriminator.net)

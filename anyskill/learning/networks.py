@@ -6,6 +6,8 @@ with fixed statistics of the motion data (buffers, saved with the weights).
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -51,14 +53,28 @@ class MotionEncoder(nn.Module):
 
 
 class ConditionalDiscriminator(nn.Module):
-    """D(s_{t-K+1..t} | z): a window of features (B, K, F) and a latent (B, latent_dim) -> a logit (B,)."""
+    """D(s_{t-K+1..t} | z): a window of features (B, K, F) and a latent (B, latent_dim) -> a logit (B,).
+
+    The unit latent enters scaled by sqrt(latent_dim), so its components have unit variance like
+    the normalised features beside it; unscaled (components ~0.125 next to ~1000 unit-scale
+    inputs) D learned to tell a clip's own latent from another's far more slowly (CPU experiment
+    in docs/gpu.md), and the policy got no reason to follow z.
+    """
 
     def __init__(self, normalizer: FeatureNormalizer, window: int, latent_dim: int = 64, hidden_dims=(1024, 1024, 512)):
         super().__init__()
         self.normalizer = normalizer
         self.window = window
+        self.latent_scale = math.sqrt(latent_dim)
         self.net = mlp(window * normalizer.mean.numel() + latent_dim, hidden_dims, 1)
 
+    def normalize(self, windows: Tensor) -> Tensor:
+        """(B, K, F) raw windows -> (B, K * F) normalised inputs (where the gradient penalty is taken)."""
+        return self.normalizer(windows).flatten(1)
+
+    def logit(self, x: Tensor, z: Tensor) -> Tensor:
+        """Logits (B,) of normalised windows ``x`` (B, K * F) under unit latents ``z``."""
+        return self.net(torch.cat([x, z * self.latent_scale], dim=-1)).squeeze(-1)
+
     def forward(self, windows: Tensor, z: Tensor) -> Tensor:
-        x = torch.cat([self.normalizer(windows).flatten(1), z], dim=-1)
-        return self.net(x).squeeze(-1)
+        return self.logit(self.normalize(windows), z)

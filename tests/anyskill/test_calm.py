@@ -86,6 +86,34 @@ class TestNetworks:
         assert losses[-1] < 0.7 * losses[0]
         assert (d(real, z) > d(fake, z)).float().mean() > 0.9
 
+    def test_discriminator_learns_to_tell_own_latent_from_another_clips(self):
+        """The mismatch term is the only one that needs z: the same windows, right vs wrong latent."""
+        torch.manual_seed(0)
+        norm = FeatureNormalizer(torch.zeros(3), torch.ones(3))
+        d = ConditionalDiscriminator(norm, window=2, latent_dim=16, hidden_dims=(64, 64))
+        opt = torch.optim.Adam(d.parameters(), lr=1e-3)
+        clips = torch.arange(32) % 4  # four "clips", each its own window pattern and latent
+        z = F.normalize(torch.randn(4, 16), dim=-1)[clips]
+        real = torch.randn(4, 2, 3)[clips] + 0.05 * torch.randn(32, 2, 3)
+        wrong = torch.roll(z, 1, 0)
+        for _ in range(150):
+            loss, acc = L.ternary_discriminator_loss(d(real, z), d(real + 3.0, z), d(real, wrong))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        assert acc["acc_real"] > 0.9 and acc["acc_mismatch"] > 0.9
+
+    def test_gradient_penalty_is_taken_on_normalised_inputs(self):
+        """With features of std 0.01, a penalty on raw inputs would be 10^4 times the normalised one."""
+        norm = FeatureNormalizer(torch.zeros(3), torch.full((3,), 0.01))
+        d = ConditionalDiscriminator(norm, window=1, latent_dim=4, hidden_dims=(8,))
+        x = d.normalize(torch.randn(5, 1, 3) * 0.01).requires_grad_(True)
+        gp_norm = L.gradient_penalty(d.logit(x, F.normalize(torch.ones(5, 4), dim=-1)), x)
+        raw = (torch.randn(5, 1, 3) * 0.01).requires_grad_(True)
+        gp_raw = L.gradient_penalty(d(raw, F.normalize(torch.ones(5, 4), dim=-1)), raw)
+        assert x.shape == (5, 3)
+        assert gp_raw.item() > 1e3 * gp_norm.item() > 0
+
 
 class TestLatentEnv:
     def test_windows_at_an_episode_boundary_end_in_the_pre_reset_state(self, motion_lib):
