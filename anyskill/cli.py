@@ -112,18 +112,22 @@ def _slug(text: str) -> str:
 def _cmd_train_text(args) -> None:
     from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
                                       make_hlc_train_cfg, train_text)
+    from .overrides import apply_overrides
 
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device)
     run_dir = Path(args.run_dir or f"runs/text/{_slug(env.text)}")
     run_dir.mkdir(parents=True, exist_ok=True)
+    train_cfg = make_hlc_train_cfg()
+    overrides = apply_overrides(train_cfg, args.set or [])
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
-               "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection}
+               "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
+               "overrides": overrides}
     _write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
-    runner = train_text(env, make_hlc_train_cfg(), run_dir, iterations=args.iterations, projection_warmup=warmup,
+    runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
                         max_seconds=_seconds(args.max_minutes))
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
@@ -146,6 +150,7 @@ def _cmd_text_baselines(args) -> None:
 def _cmd_eval_text(args) -> None:
     from .learning import AtomicRunner, latest_checkpoint
     from .learning.train_text import build_text_env, evaluate_text_policy, make_hlc_train_cfg
+    from .overrides import apply_overrides
 
     run_dir = Path(args.run)
     cfg_path = run_dir / "text_run.json"
@@ -158,7 +163,9 @@ def _cmd_eval_text(args) -> None:
     env, renderer, scorer_name, _ = build_text_env(
         cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device)
-    runner = AtomicRunner(env, make_hlc_train_cfg(), log_dir=None, device=env.device)
+    train_cfg = make_hlc_train_cfg()
+    apply_overrides(train_cfg, cfg.get("overrides") or [])  # the run's --set, so its checkpoint fits
+    runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
     runner.load(str(ckpt), map_location=env.device)
     out = Path(args.out or run_dir / "eval")
     scores = evaluate_text_policy(runner, out, scorer_name=scorer_name, renderer=renderer)
@@ -277,7 +284,8 @@ def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
     from .sim import resolve_device
-    from .tasks.llc_calm import apply_overrides, make_config
+    from .overrides import apply_overrides
+    from .tasks.llc_calm import make_config
 
     device = resolve_device(args.device)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
@@ -354,6 +362,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")
     p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
+                   help="override a key of the HLC's rsl-rl config, e.g. --set actor.distribution_cfg.init_std=0.1")
     p.add_argument("--device", default=None)
     p.set_defaults(func=_cmd_train_text)
 

@@ -6,18 +6,17 @@ GAE 0.95, clip 0.2, lr 2e-5, fixed action std exp(-2.9), D's logit regulariser 0
 decay 1e-4, style reward scale 2); changes for our scale are noted. The first 3-minute GPU run
 used a discriminator learning rate of 1e-4 without the two regularisers and style scale 1,
 and D overpowered the policy (accuracy on policy windows 0.998). ``anyskill train-llc --set
-KEY=VALUE`` changes one of these for a run (``apply_overrides``).
+KEY=VALUE`` changes one of these for a run (``anyskill.overrides``).
 """
 
 from __future__ import annotations
 
-import ast
 import math
 
 from anyskill.envs import EnvConfig
 from anyskill.sim import SimConfig
 
-__all__ = ["make_config", "apply_overrides"]
+__all__ = ["make_config"]
 
 
 def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 0) -> tuple[EnvConfig, dict, dict]:
@@ -78,26 +77,3 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
     }
     return env_cfg, latent_cfg, train_cfg
 
-
-def apply_overrides(train_cfg: dict, overrides: list[str]) -> list[str]:
-    """Set ``KEY=VALUE`` items (dotted keys into ``train_cfg``, Python literals or plain strings) in place.
-
-    Only keys the config already has can be set, so a typo fails here, naming the key, instead of
-    being silently ignored. Returns ``overrides`` (kept in the run's config.json).
-    """
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. algorithm.learning_rate=1e-4")
-        node, *path = train_cfg, *key.split(".")
-        for part in path[:-1]:
-            node = node.get(part) if isinstance(node, dict) else None
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {key}: {part!r} is not a section of the training config")
-        if path[-1] not in node:
-            raise ValueError(f"--set {key}: no such key (has: {', '.join(sorted(node))})")
-        try:
-            node[path[-1]] = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            node[path[-1]] = text
-    return list(overrides)

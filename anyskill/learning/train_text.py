@@ -75,7 +75,10 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
                       "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0, "entropy_coef": 0.0, "learning_rate": 1e-4,
                       "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01},
         "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True,
-                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
+                  # z = normalize(action): at init the mean action has norm ~0.8 (0.1 per dim), so a std of
+                  # 0.5 (noise norm 4) made every sampled direction nearly random and the deterministic
+                  # policy never tried; 0.02 keeps samples within ~12 degrees of the mean's direction
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.02}},
         "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True},
     }
 

@@ -1,6 +1,7 @@
 import pytest
 
-from anyskill.tasks.llc_calm import apply_overrides, make_config
+from anyskill.overrides import apply_overrides
+from anyskill.tasks.llc_calm import make_config
 
 
 def test_overrides_set_nested_keys_as_literals():
