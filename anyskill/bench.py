@@ -202,7 +202,8 @@ def _timed(fn, device: str, repeats: int, warmup: int) -> float:
 
 def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int = 10, warmup: int = 3,
                        device: str | None = None, clip_model: str | None = "ViT-B-32", newton_camera: bool = True) -> dict:
-    """Images/s on one scene, in one process: our batched renderer, Newton's ``SensorCamera`` (one light,
+    """Images/s on one scene, in one process: our batched renderer (with shadows, without and with
+    screen-space culling; without shadows, culled), Newton's ``SensorCamera`` (one light,
     no shadows, colour only, with its BVH refit per frame), and render + CLIP image encoding (bf16 on GPU;
     weights are random: the speed does not depend on them) vs the encoder alone."""
     import math
@@ -230,8 +231,9 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
         zeros_d = torch.zeros(n, len(sim.spec.dofs), device=yaw.device)
         sim.set_joint_state(torch.arange(n, device=yaw.device), root, rot, zeros3, zeros3, zeros_d, zeros_d)
         row = {"num_worlds": n}
-        for name, shadows in (("ours_shadows", True), ("ours_no_shadows", False)):
-            r = BatchRenderer(sim, CameraConfig(width=size, height=size), ShadingConfig(shadows=shadows))
+        for name, shadows, cull in (("ours_shadows_no_cull", True, False), ("ours_shadows", True, True),
+                                    ("ours_no_shadows", False, True)):  # fmt: skip
+            r = BatchRenderer(sim, CameraConfig(width=size, height=size), ShadingConfig(shadows=shadows, cull=cull))
             row[f"{name}_images_per_s"] = round(n / _timed(r.render, device, repeats, warmup))
         if newton_camera:
             from newton.sensors import SensorCamera

@@ -3,12 +3,14 @@
 ``BatchRenderer`` reads the collision shapes of one world of a :class:`~anyskill.sim.HumanoidSim`
 (spheres, capsules, boxes, ellipsoids, cylinders: the humanoid and any shapes that
 ``SimConfig.scene_paths`` added) into a per-world *template*, because HumanoidSim replicates one
-world builder N times. Each render is three launches on the model's device and no host copy:
+world builder N times. Each render is four launches on the model's device and no host copy:
 
 1. ``kernels.render.compute_camera_poses`` (num_worlds): a look-at camera per world, aimed at a
    body (default the pelvis) from ``CameraConfig.offset`` [m], z up;
 2. ``kernels.render.compute_shape_poses`` (num_worlds, shapes): shape poses from ``body_q``;
-3. ``kernels.render.render_worlds`` (num_worlds, height, width): one thread per pixel; the ground
+3. ``kernels.render.compute_screen_bounds`` (num_worlds; with ``ShadingConfig.cull``): the pixel
+   rectangle each shape can cover and the ground box its shadow can fall in;
+4. ``kernels.render.render_worlds`` (num_worlds, height, width): one thread per pixel; the ground
    plane is not a shape but an analytic checkerboard at z = 0 under a sky gradient.
 
 The result is a torch view of the Warp image, (num_worlds, height, width, 3) float in [0, 1]
@@ -75,6 +77,8 @@ class ShadingConfig:
     """Binary mask instead of shading: 1 where any shape is hit (the humanoid and scene objects)."""
     supersample: int = 1
     """Rays per pixel along each axis (2: 4 rays per pixel, anti-aliased edges)."""
+    cull: bool = True
+    """Screen-space culling (``kernels.render.compute_screen_bounds``): the same image, faster."""
     specular: float = 0.08
     checker_size: float = 1.0
     fog_distance: float = 40.0
@@ -172,7 +176,8 @@ class BatchRenderer:
         self.shape_body = wp.array(np.array([r["body"] for r in rows], dtype=np.int32), dtype=wp.int32, device=dev)
         self.shape_transform = wp.array(xform[idx].astype(np.float32), dtype=wp.transform, device=dev)
         self.shape_scale = wp.array(scale[idx].astype(np.float32), dtype=wp.vec3, device=dev)
-        self.shape_color = wp.array(np.array([r["color"] for r in rows], dtype=np.float32), dtype=wp.vec3, device=dev)
+        linear = _srgb_to_linear(np.array([r["color"] for r in rows], dtype=np.float64).reshape(-1, 3))
+        self.shape_color = wp.array(linear.astype(np.float32), dtype=wp.vec3, device=dev)
 
     def _object_color(self, newton_color) -> tuple[float, float, float]:
         c = self.shading.object_color
@@ -203,11 +208,12 @@ class BatchRenderer:
         p.ambient = wp.vec3(*([sh.ambient] * 3))
         p.sky_zenith = wp.vec3(*_srgb_to_linear(sh.sky_zenith))
         p.sky_horizon = wp.vec3(*_srgb_to_linear(sh.sky_horizon))
-        p.ground_a = wp.vec3(*sh.ground_a)
-        p.ground_b = wp.vec3(*sh.ground_b)
+        p.ground_a = wp.vec3(*_srgb_to_linear(sh.ground_a))
+        p.ground_b = wp.vec3(*_srgb_to_linear(sh.ground_b))
         p.checker_size = float(sh.checker_size)
         p.fog_distance = float(sh.fog_distance)
         p.specular = float(sh.specular)
+        p.cull = int(bool(sh.cull))
         return p
 
     # ----------------------------------------------------------------------------- rendering
@@ -220,6 +226,8 @@ class BatchRenderer:
                 shape_pose=wp.zeros((n, max(self.shape_count, 1)), dtype=wp.transform, device=dev),
                 image=wp.zeros((n, h, w), dtype=wp.vec3, device=dev),
                 hit_shape=wp.zeros((n, h, w), dtype=wp.int32, device=dev),
+                shape_rect=wp.zeros((n, max(self.shape_count, 1)), dtype=wp.vec4, device=dev),
+                shadow_box=wp.zeros(n, dtype=wp.vec4, device=dev),
             )
         return b
 
@@ -238,7 +246,8 @@ class BatchRenderer:
             if self.shape_count:
                 rk.launch_shape_poses(body_q, self.shape_body, self.shape_transform, b["shape_pose"])
             rk.launch_render_worlds(b["camera_pose"], b["shape_pose"], self.shape_type, self.shape_scale, self.shape_color,
-                                    self._params(shape_count), b["image"], b["hit_shape"])  # fmt: skip
+                                    self._params(shape_count), b["image"], b["hit_shape"],
+                                    bounds=(b["shape_rect"], b["shadow_box"]))  # fmt: skip
         self.hit_shape = wp.to_torch(b["hit_shape"])
         self.camera_pose = wp.to_torch(b["camera_pose"])
         image = wp.to_torch(b["image"])

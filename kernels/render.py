@@ -14,6 +14,10 @@ Three kernels, each with one launcher:
   shape's frame), an analytic checkerboard ground plane at z = 0 and a sky gradient.
   Lambertian + ambient shading under one directional light, an optional shadow ray against the
   same primitives, optional supersampling, and a silhouette mode (1 where any shape is hit).
+- :func:`compute_screen_bounds` (one thread per world), run first when ``RenderParams.cull`` is
+  set: each shape's bounding sphere projected to a pixel rectangle, and the ground box its
+  shadows can fall in, so that a pixel tests only the shapes that can cover it and most ground
+  pixels cast no shadow ray. The image is the same with or without it (test).
 
 Shape types and scales follow Newton (``newton.GeoType`` and ``Model.shape_scale``): sphere
 (radius), capsule (radius, half-height of the cylinder part, axis local z), ellipsoid (three
@@ -45,6 +49,8 @@ __all__ = [
     "render_worlds",
     "launch_camera_poses",
     "launch_shape_poses",
+    "compute_screen_bounds",
+    "launch_screen_bounds",
     "launch_render_worlds",
 ]
 
@@ -79,6 +85,9 @@ class RenderParams:
     checker_size: float  # [m] side of a ground tile; tiles are centred on the world origin's axes
     fog_distance: float  # [m] ground fades to the horizon colour as 1 - exp(-distance / fog_distance)
     specular: float  # Blinn-Phong highlight strength on shapes (0: none)
+    cull: int  # 1: test a camera ray only against shapes whose screen rectangle holds its pixel, and a
+    # ground point's shadow ray only inside its world's shadow box (same image, less work; needs
+    # the bounds of :func:`compute_screen_bounds`)
 
 
 # ----------------------------------------------------------------------------- ray-primitive tests
@@ -260,11 +269,22 @@ def _trace_shapes(
     shape_scale: wp.array[wp.vec3],
     shape_count: int,
     any_hit: int,
+    shape_rect: wp.array2d[wp.vec4],
+    use_rect: int,
+    pi: float,
+    pj: float,
 ):
-    """Nearest shape hit by a world-frame ray before ``t_max``: (t, shape index or -1). ``any_hit``: stop at the first."""
+    """Nearest shape hit by a world-frame ray before ``t_max``: (t, shape index or -1). ``any_hit``: stop at the first.
+
+    With ``use_rect``, shapes whose screen rectangle ``shape_rect[w, s]`` (rows, columns) misses
+    pixel (``pi``, ``pj``) are skipped: only for rays from the camera through that pixel."""
     best_t = t_max
     best_s = int(-1)
     for s in range(shape_count):
+        if use_rect != 0:
+            r = shape_rect[w, s]
+            if pi < r[0] or pi > r[1] or pj < r[2] or pj > r[3]:
+                continue
         X = shape_pose[w, s]
         typ = shape_type[s]
         scale = shape_scale[s]
@@ -289,11 +309,6 @@ def _trace_shapes(
 
 
 @wp.func
-def _srgb_to_linear(c: wp.vec3) -> wp.vec3:
-    return wp.vec3(wp.pow(c[0], 2.2), wp.pow(c[1], 2.2), wp.pow(c[2], 2.2))
-
-
-@wp.func
 def _linear_to_display(c: wp.vec3) -> wp.vec3:
     g = 1.0 / 2.2
     return wp.vec3(
@@ -311,12 +326,18 @@ def _shade_ray(
     shape_scale: wp.array[wp.vec3],
     shape_color: wp.array[wp.vec3],
     params: RenderParams,
+    shape_rect: wp.array2d[wp.vec4],
+    shadow_box: wp.array[wp.vec4],
+    pi: float,
+    pj: float,
 ):
-    """Linear RGB seen along a camera ray, and the index of the shape hit (-1: ground or sky)."""
+    """Linear RGB seen along the camera ray through pixel (``pi``, ``pj``), and the index of the shape
+    hit (-1: ground or sky). ``shape_color`` is linear RGB."""
     t_ground = float(1.0e30)
     if rd[2] < 0.0 and ro[2] > 0.0:
         t_ground = -ro[2] / rd[2]
-    t, s = _trace_shapes(w, ro, rd, t_ground, shape_pose, shape_type, shape_scale, params.shape_count, 0)
+    t, s = _trace_shapes(w, ro, rd, t_ground, shape_pose, shape_type, shape_scale, params.shape_count, 0,
+                         shape_rect, params.cull, pi, pj)
     L = params.light_dir
     if params.silhouette != 0:
         if s >= 0:
@@ -332,22 +353,26 @@ def _shade_ray(
         q = wp.transform_get_rotation(shape_pose[w, s])
         p_local = wp.quat_rotate_inv(q, p - wp.transform_get_translation(shape_pose[w, s]))
         n = wp.quat_rotate(q, shape_normal(shape_type[s], p_local, shape_scale[s]))
-        albedo = _srgb_to_linear(shape_color[s])
+        albedo = shape_color[s]
     else:
         u = wp.floor(p[0] / params.checker_size + 0.5)
         v = wp.floor(p[1] / params.checker_size + 0.5)
         if int(u + v) % 2 == 0:
-            albedo = _srgb_to_linear(params.ground_a)
+            albedo = params.ground_a
         else:
-            albedo = _srgb_to_linear(params.ground_b)
+            albedo = params.ground_b
     n_dot_l = wp.dot(n, L)
     lit = float(0.0)
     if n_dot_l > 0.0:
         lit = 1.0
-        if params.shadows != 0:
-            t_block, s_block = _trace_shapes(
-                w, p + n * _SHADOW_BIAS, L, 1.0e30, shape_pose, shape_type, shape_scale, params.shape_count, 1
-            )
+        trace = params.shadows
+        if trace != 0 and params.cull != 0 and s < 0:  # ground outside every shape's shadow: lit
+            b = shadow_box[w]
+            if p[0] < b[0] or p[0] > b[1] or p[1] < b[2] or p[1] > b[3]:
+                trace = 0
+        if trace != 0:
+            t_block, s_block = _trace_shapes(w, p + n * _SHADOW_BIAS, L, 1.0e30, shape_pose, shape_type, shape_scale,
+                                             params.shape_count, 1, shape_rect, 0, pi, pj)  # fmt: skip
             if s_block >= 0:
                 lit = 0.0
     # hemisphere ambient: surfaces facing down see the ground, facing up the sky
@@ -410,6 +435,78 @@ def compute_shape_poses(
         shape_pose[w, s] = shape_transform[s]
 
 
+@wp.func
+def _pixel_of(m: float, tan_half: float, size: int) -> float:
+    """Continuous pixel coordinate (centres at 0, 1, ...) of image-plane coordinate ``m`` (tangent units) along
+    an axis of ``size`` pixels; columns grow with m, rows against it (the caller flips)."""
+    return (m / tan_half + 1.0) * 0.5 * float(size) - 0.5
+
+
+@wp.kernel
+def compute_screen_bounds(
+    camera_pose: wp.array[wp.transform],
+    shape_pose: wp.array2d[wp.transform],
+    shape_type: wp.array[wp.int32],
+    shape_scale: wp.array[wp.vec3],
+    params: RenderParams,
+    width: int,
+    height: int,
+    shape_rect: wp.array2d[wp.vec4],
+    shadow_box: wp.array[wp.vec4],
+):
+    """World w's culling bounds, from each shape's bounding sphere (conservative, one pixel and 1 cm of margin).
+
+    ``shape_rect[w, s]`` = (first row, last row, first column, last column) of the pixels whose
+    camera rays can hit shape s (all pixels when the sphere reaches behind the eye's plane, none
+    when it lies entirely behind the camera). ``shadow_box[w]`` = (x min, x max, y min, y max) [m] of
+    the ground points whose ray towards the light can meet any shape.
+    """
+    w = wp.tid()
+    X = camera_pose[w]
+    eye = wp.transform_get_translation(X)
+    q = wp.transform_get_rotation(X)
+    tan_y = params.tan_half_fov
+    tan_x = tan_y * float(width) / float(height)
+    L = params.light_dir
+    big = float(1.0e9)
+    box = wp.vec4(big, -big, big, -big)
+    for s in range(params.shape_count):
+        c = wp.transform_get_translation(shape_pose[w, s])
+        r = shape_bounding_radius(shape_type[s], shape_scale[s])
+        cc = wp.quat_rotate_inv(q, c - eye)  # camera frame: looks along -z
+        d = -cc[2]
+        rect = wp.vec4(-big, big, -big, big)
+        if d + r <= 0.0:
+            rect = wp.vec4(big, -big, big, -big)  # behind the camera: never hit
+        elif d > r * 1.001 + 1.0e-4:
+            # image-plane extents of the sphere along x and y: tangents from the eye in each plane
+            den = d * d - r * r
+            rx = r * wp.sqrt(cc[0] * cc[0] + den)
+            ry = r * wp.sqrt(cc[1] * cc[1] + den)
+            j0 = _pixel_of((cc[0] * d - rx) / den, tan_x, width) - 1.0
+            j1 = _pixel_of((cc[0] * d + rx) / den, tan_x, width) + 1.0
+            # rows grow downwards: row = (1 - y / tan_y) * height / 2 - 0.5
+            i0 = float(height) - 1.0 - _pixel_of((cc[1] * d + ry) / den, tan_y, height) - 1.0
+            i1 = float(height) - 1.0 - _pixel_of((cc[1] * d - ry) / den, tan_y, height) + 1.0
+            rect = wp.vec4(i0, i1, j0, j1)
+        shape_rect[w, s] = rect
+        # ground points p whose ray p + t L passes within r of c: t in [(cz - r) / Lz, (cz + r) / Lz]
+        if L[2] > 1.0e-6:
+            t1 = (c[2] + r) / L[2]
+            if t1 > 0.0:
+                t0 = wp.max((c[2] - r) / L[2], 0.0)
+                pad = r + 0.01
+                box = wp.vec4(
+                    wp.min(box[0], c[0] - pad - wp.max(t0 * L[0], t1 * L[0])),
+                    wp.max(box[1], c[0] + pad - wp.min(t0 * L[0], t1 * L[0])),
+                    wp.min(box[2], c[1] - pad - wp.max(t0 * L[1], t1 * L[1])),
+                    wp.max(box[3], c[1] + pad - wp.min(t0 * L[1], t1 * L[1])),
+                )
+        else:
+            box = wp.vec4(-big, big, -big, big)  # light at or under the horizon: no bound
+    shadow_box[w] = box
+
+
 @wp.kernel
 def render_worlds(
     camera_pose: wp.array[wp.transform],
@@ -418,6 +515,8 @@ def render_worlds(
     shape_scale: wp.array[wp.vec3],
     shape_color: wp.array[wp.vec3],
     params: RenderParams,
+    shape_rect: wp.array2d[wp.vec4],
+    shadow_box: wp.array[wp.vec4],
     image: wp.array3d[wp.vec3],
     hit_shape: wp.array3d[wp.int32],
 ):
@@ -439,7 +538,8 @@ def render_worlds(
             x = (2.0 * (float(j) + (float(sj) + 0.5) * inv_ss) / float(width) - 1.0) * tan_x
             y = (1.0 - 2.0 * (float(i) + (float(si) + 0.5) * inv_ss) / float(height)) * tan_y
             rd = wp.normalize(wp.quat_rotate(q, wp.vec3(x, y, -1.0)))
-            color, s = _shade_ray(w, ro, rd, shape_pose, shape_type, shape_scale, shape_color, params)
+            color, s = _shade_ray(w, ro, rd, shape_pose, shape_type, shape_scale, shape_color, params, shape_rect,
+                                  shadow_box, float(i), float(j))  # fmt: skip
             acc = acc + color
             if si == centre and sj == centre:
                 hit_shape[w, i, j] = s
@@ -481,20 +581,46 @@ def launch_shape_poses(body_q, shape_body, shape_transform, shape_pose, *, devic
     )
 
 
+def launch_screen_bounds(camera_pose, shape_pose, shape_type, shape_scale, params: RenderParams, width: int, height: int,
+                         shape_rect, shadow_box, *, device=None) -> None:  # fmt: skip
+    """Culling bounds of every world (one thread per world): ``shape_rect`` (num_worlds, shapes) vec4
+    pixel rows/columns per shape, ``shadow_box`` (num_worlds,) vec4 ground box [m]; see
+    :func:`compute_screen_bounds`. Inputs as :func:`launch_render_worlds`."""
+    wp.launch(
+        compute_screen_bounds,
+        dim=camera_pose.shape[0],
+        inputs=[camera_pose, shape_pose, shape_type, shape_scale, params, int(width), int(height)],
+        outputs=[shape_rect, shadow_box],
+        device=device or camera_pose.device,
+    )
+
+
 def launch_render_worlds(
-    camera_pose, shape_pose, shape_type, shape_scale, shape_color, params: RenderParams, image, hit_shape, *, device=None
-) -> None:
+    camera_pose, shape_pose, shape_type, shape_scale, shape_color, params: RenderParams, image, hit_shape, *,
+    bounds=None, device=None,
+) -> None:  # fmt: skip
     """Render every world in one launch of dim (num_worlds, height, width).
 
     Inputs: ``camera_pose`` (num_worlds,) transforms, ``shape_pose`` (num_worlds, shapes) transforms,
     ``shape_type`` (shapes,) int32 Newton GeoType, ``shape_scale`` (shapes,) vec3 Newton scale [m],
-    ``shape_color`` (shapes,) vec3 sRGB albedo, ``params``. Outputs: ``image`` (num_worlds, height,
+    ``shape_color`` (shapes,) vec3 linear-RGB albedo, ``params``. Outputs: ``image`` (num_worlds, height,
     width) vec3 display RGB in [0, 1], ``hit_shape`` (num_worlds, height, width) int32 shape index or -1.
+    With ``params.cull``, the culling bounds are computed first, into ``bounds`` = (shape_rect,
+    shadow_box) if given (reused buffers), else into fresh arrays.
     """
+    device = device or image.device
+    n, height, width = image.shape
+    if bounds is None:
+        count = shape_pose.shape[1] if params.cull else 1
+        bounds = (wp.empty((n, count), dtype=wp.vec4, device=device), wp.empty(n, dtype=wp.vec4, device=device))
+    shape_rect, shadow_box = bounds
+    if params.cull:
+        launch_screen_bounds(camera_pose, shape_pose, shape_type, shape_scale, params, width, height, shape_rect,
+                             shadow_box, device=device)  # fmt: skip
     wp.launch(
         render_worlds,
         dim=image.shape,
-        inputs=[camera_pose, shape_pose, shape_type, shape_scale, shape_color, params],
+        inputs=[camera_pose, shape_pose, shape_type, shape_scale, shape_color, params, shape_rect, shadow_box],
         outputs=[image, hit_shape],
-        device=device or image.device,
+        device=device,
     )

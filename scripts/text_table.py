@@ -1,4 +1,7 @@
-"""Collect runs/text_table/<i>/{scores,baselines}.json into a markdown table and JSON (stdout and <root>/table.json)."""
+"""Collect runs/text_table/<i>/{scores,baselines}.json into a markdown table and JSON (stdout and <root>/table.json).
+
+Scores are over full-length evaluation episodes from rest (only a fall ends one early); the last
+column scores the same policy with training's similarity-drop rule on, as the earlier tables did."""
 
 from __future__ import annotations
 
@@ -18,12 +21,16 @@ def main(root: str = "runs/text_table") -> None:
         rows.append({"text": s["text"], "trained": s["similarity_score"], "random_latent": b["random_latent_score"],
                      "best_clip_latent": b["best_clip_latent_score"], "best_clip": b["best_clip"],
                      "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
+                     "trained_drop_rule": s.get("similarity_score_drop_rule"),
+                     "episode_hlc_steps_drop_rule": s.get("mean_episode_length_hlc_steps_drop_rule"),
                      "worlds": s["num_worlds"], "scorer": s["scorer"]})
-    print("| instruction | trained HLC | random latents | best single clip latent (clip) | HLC episode (HLC steps) | HLC fall rate |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("| instruction | trained HLC | random latents | best single clip latent (clip) | HLC episode (HLC steps) "
+          "| HLC fall rate | trained HLC, drop rule on (HLC steps) |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
+        cut = "-" if r["trained_drop_rule"] is None else f"{r['trained_drop_rule']:.2f} ({r['episode_hlc_steps_drop_rule']:.0f})"
         print(f"| {r['text']} | {r['trained']:.2f} | {r['random_latent']:.2f} | {r['best_clip_latent']:.2f} "
-              f"({r['best_clip'].removesuffix('.npz')}) | {r['episode_hlc_steps']:.0f} | {r['fall_rate']:.2f} |")
+              f"({r['best_clip'].removesuffix('.npz')}) | {r['episode_hlc_steps']:.0f} | {r['fall_rate']:.2f} | {cut} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 

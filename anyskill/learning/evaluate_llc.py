@@ -1,7 +1,10 @@
 """Measure a trained CALM low-level controller: falls, latent fidelity, pictures.
 
 - **fall rate**: worlds started from random reference frames, each driven by one latent
-  z = E(a random clip window) for a whole episode (default 10 s); the fraction that fell;
+  z = E(a random clip window) for a whole episode (default 10 s); the fraction that fell.
+  ``fall_rate_matched`` is the same with each world started at the first frame of the window
+  its latent encodes, so that start state and command agree (how much of the first is asking
+  for a crawl from a sprint);
 - **latent fidelity**: for each clip, start at its first frame with z = E(its first window),
   run ``fidelity_seconds``, encode the produced motion with E, and rank the commanded clip among
   all clips by cosine similarity to their latents: top-1 / top-5 retrieval (chance 1/C, 5/C);
@@ -89,6 +92,11 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     return torch.stack(features), torch.stack(bodies), fell
 
 
+def _start_state(st) -> SimpleNamespace:
+    """The fields of a motion state that ``HumanoidEnv.reset_to`` takes."""
+    return SimpleNamespace(**{k: getattr(st, k) for k in ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")})
+
+
 def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, fidelity_seconds: float = 4.0,
                  num_videos: int = 8, run_dir: str | Path | None = None) -> dict:
     """Write eval.json, llc_grid.gif and (if ``run_dir`` has logs) curves.png into ``out_dir``; return the metrics."""
@@ -102,10 +110,14 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     hz = base.cfg.sim.control_hz
     n = env.num_envs
     with torch.inference_mode():
-        windows, _, _ = feats.sample_windows(n, enc.window)
+        windows, win_clips, win_starts = feats.sample_windows(n, enc.window)
         z_random = enc(windows)
-    _, _, fell = _fixed_latent_rollout(runner, z_random, int(round(episode_seconds * hz)))
+    episode_steps = int(round(episode_seconds * hz))
+    _, _, fell = _fixed_latent_rollout(runner, z_random, episode_steps)
     fall_rate = float(fell.float().mean())
+    st = ml.state_at(win_clips, win_starts.float() / ml.fps.to(win_starts.device)[win_clips])
+    _, _, fell_matched = _fixed_latent_rollout(runner, z_random, episode_steps, _start_state(st))
+    fall_rate_matched = float(fell_matched.float().mean())
 
     # latent fidelity: one world per clip (in chunks of num_envs worlds)
     num_clips = feats.num_clips
@@ -118,8 +130,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
         pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
         st = ml.state_at(pad, torch.zeros(n, device=feats.device))
-        start = SimpleNamespace(**{k: getattr(st, k) for k in ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")})
-        f, bodies, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, start)
+        f, bodies, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, _start_state(st))
         with torch.inference_mode():
             made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
         z_made.append(made)
@@ -134,6 +145,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "num_worlds": n,
         "episode_seconds": episode_seconds,
         "fall_rate": fall_rate,
+        "fall_rate_matched": fall_rate_matched,
         "fidelity_seconds": fidelity_seconds,
         "num_clips": num_clips,
         "top1_retrieval": float((rank < 1).float().mean()),

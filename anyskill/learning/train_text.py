@@ -178,13 +178,27 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
 
 @torch.no_grad()
-def run_text_episode(env, act, *, record: bool = False) -> dict:
+def run_text_episode(env, act, *, record: bool = False, similarity_termination: bool = False) -> dict:
     """One episode in every world of an ``HLCEnv`` from rest: ``act(obs, step) -> latents (N, D)``.
+
+    The episode runs its full length (300 LLC steps by default) and ends early only on a fall:
+    the similarity-drop rule is a training device, and scoring with it on would cut a policy's
+    episode as soon as it drifts from the text, hiding what it does next
+    (``similarity_termination=True`` keeps the env's rule, for comparison).
 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
     start included), ``lengths`` (HLC steps), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
     with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
     """
+    rule = env.cfg_hlc.early_termination
+    env.cfg_hlc.early_termination = rule and similarity_termination
+    try:
+        return _run_text_episode(env, act, record)
+    finally:
+        env.cfg_hlc.early_termination = rule
+
+
+def _run_text_episode(env, act, record: bool) -> dict:
     obs = env.reset()
     env.recorder = [env.body_poses()] if record else None
     sims, alive = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
@@ -236,7 +250,8 @@ def text_baselines(env) -> dict:
 
 @torch.no_grad()
 def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, renderer=None, fps: float = 30.0) -> dict:
-    """One deterministic episode in every world; writes scores.json, states.npz, best_episode.gif, curves.png."""
+    """One deterministic full-length episode in every world (see :func:`run_text_episode`); writes
+    scores.json, states.npz, best_episode.gif, curves.png."""
     import imageio
 
     from ..plots import plot_scalars
@@ -251,12 +266,17 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     scores = {
         "text": env.text,
         "scorer": scorer_name,
+        "episode": "from rest, full length (ends early only on a fall)",
         "similarity_score": round(100.0 * float(per_world.mean()), 3),
         "similarity_score_best_world": round(100.0 * float(per_world[best]), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
         "fall_rate": float(ep["fell"].float().mean()),
         "num_worlds": env.num_envs,
     }
+    if env.cfg_hlc.early_termination:  # the same policy scored with training's similarity-drop rule on
+        cut = run_text_episode(env, lambda obs, step: policy(obs), similarity_termination=True)
+        scores["similarity_score_drop_rule"] = round(float(cut["score"].mean()), 3)
+        scores["mean_episode_length_hlc_steps_drop_rule"] = float(cut["lengths"].float().mean())
     tmp = out_dir / "scores.json.tmp"
     tmp.write_text(json.dumps(scores, indent=2) + "\n")
     os.replace(tmp, out_dir / "scores.json")

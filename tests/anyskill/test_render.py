@@ -149,6 +149,44 @@ class TestTracking:
             r.render_poses(sim_q[:, :4])
 
 
+class TestCulling:
+    """Screen-space culling skips work, never pixels: the image is the same with it on or off."""
+
+    def _pose(self, sim, seed):
+        g = torch.Generator().manual_seed(seed)
+        d = len(sim.spec.dof_names)
+        dof = (torch.rand(N, d, generator=g) * 2 - 1) * 1.2
+        # a standing humanoid, one leaning over and turned, one right in front of the eye (3, 0, 1)
+        set_root(sim, [[0.0, 0.0, 0.89], [0.6, -0.9, 0.6], [2.55, 0.1, 0.95]], [0.3, 2.0, -0.7], pitch=0.6, dof_pos=dof)
+
+    @pytest.mark.parametrize("light", [(0.55, 0.35, 1.0), (-0.9, 0.6, 0.25)])
+    def test_same_image_and_hits_with_and_without(self, sim, light):
+        cam = CameraConfig(width=48, height=40, fov_deg=60.0)
+        on = BatchRenderer(sim, cam, ShadingConfig(light_dir=light, supersample=2, cull=True))
+        off = BatchRenderer(sim, cam, ShadingConfig(light_dir=light, supersample=2, cull=False))
+        for seed in range(3):
+            self._pose(sim, seed)
+            want, want_hit = off.render().clone(), off.hit_shape.clone()
+            torch.testing.assert_close(on.render(), want, atol=0, rtol=0)
+            assert torch.equal(on.hit_shape, want_hit)
+            assert (want_hit >= 0).any()
+
+    def test_bounds_leave_most_pixels_and_ground_out(self, sim):
+        rest(sim)
+        r = BatchRenderer(sim, CameraConfig(width=64, height=64))
+        r.render()
+        rect = wp.to_torch(r._buffers["shape_rect"])[:, : r.shape_count]  # (N, S, 4) rows, columns
+        rows = torch.arange(64.0)[:, None, None, None]
+        cols = torch.arange(64.0)[None, :, None, None]
+        inside = (rows >= rect[..., 0]) & (rows <= rect[..., 1]) & (cols >= rect[..., 2]) & (cols <= rect[..., 3])
+        assert inside.float().mean() < 0.1  # (pixel, shape) pairs left to test, of all
+        hit = r.hit_shape.permute(1, 2, 0)  # (H, W, N)
+        for s in range(r.shape_count):  # every pixel a shape covers is inside its rectangle
+            assert inside[..., s][hit == s].all()
+        box = wp.to_torch(r._buffers["shadow_box"])  # (N, 4) x, y [m]: around the humanoid, not the floor
+        assert ((box[:, 1] - box[:, 0]) < 4.0).all() and ((box[:, 3] - box[:, 2]) < 4.0).all()
+
+
 class TestRenderMotion:
     def test_frames_batched_through_the_sim_match_single_renders(self, sim):
         t = 5

@@ -6,11 +6,14 @@ import json
 
 import numpy as np
 
+import torch
+
 from anyskill.envs import EnvConfig, HLCEnv, HumanoidEnv
-from anyskill.learning.train_text import evaluate_text_policy, make_hlc_train_cfg, train_text
+from anyskill.envs.hlc_env import HLCConfig
+from anyskill.learning.train_text import evaluate_text_policy, make_hlc_train_cfg, run_text_episode, train_text
 from anyskill.render import BatchRenderer, CameraConfig
 from anyskill.sim import SimConfig
-from tests.anyskill.test_hlc_env import CountingLLC, HeadHeightScorer
+from tests.anyskill.test_hlc_env import D, CountingLLC, HeadHeightScorer
 
 
 def _stand_in_env(num_worlds: int, episode_length: int = 20, llc=None) -> HLCEnv:
@@ -122,3 +125,26 @@ class TestCommand:
         main(["eval-text", str(out), "--device", "cpu", "--num-envs", "2"])
         again = json.loads((out / "eval" / "scores.json").read_text())
         assert again["text"] == "raise both arms" and (out / "eval" / "best_episode.gif").is_file()
+
+
+class DroppingScorer(HeadHeightScorer):
+    """A similarity that falls at every call: the drop rule would end every episode after 8 HLC steps."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def agent_features(self, env):
+        self.calls += 1
+        return torch.tensor([[10.0 - self.calls, 1.0]]).expand(env.num_envs, 2)
+
+
+def test_evaluation_episodes_run_full_length_unless_the_drop_rule_is_asked_for():
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default", min_body_height={},
+                                 episode_length=60))  # fmt: skip
+    env = HLCEnv(base, CountingLLC(), DroppingScorer(), "x", HLCConfig(drop_reset_prob=1.0))
+    act = lambda obs, step: torch.ones(2, D)  # noqa: E731
+    full = run_text_episode(env, act)
+    assert env.max_episode_length == 12 and (full["lengths"] == 12).all()
+    cut = run_text_episode(env, act, similarity_termination=True)
+    assert (cut["lengths"] == 8).all()
+    assert env.cfg_hlc.early_termination  # the env's own setting is back for training
