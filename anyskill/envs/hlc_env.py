@@ -116,11 +116,12 @@ class HLCEnv(VecEnv):
         c = self.cfg_hlc
         z = F.normalize(actions.to(self.device).float(), dim=-1)
         done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        timeout = torch.zeros_like(done)
+        timeout, fell = torch.zeros_like(done), torch.zeros_like(done)
         for _ in range(c.llc_steps):
             _, _, d, extras = self.env.step(self.llc.act(self.env.obs_t, z))
             if self.recorder is not None:
                 self.recorder.append(self.body_poses())
+            fell |= d & ~extras["time_outs"] & ~done  # the humanoid env's termination: a fall (or divergence)
             timeout |= extras["time_outs"] & ~done
             done |= d
         timeout &= done
@@ -147,7 +148,7 @@ class HLCEnv(VecEnv):
         self._episode_length[done] = 0
         self.drop_count[done] = 0
         self.similarity.copy_(sim)
-        extras = {"time_outs": timeout, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
+        extras = {"time_outs": timeout, "fell": fell, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
         drift = getattr(self.scorer, "drift_cosine", None)
         if drift is not None:  # the state projection's agreement with the real scorer, when it was last checked
             extras["log"]["/projection_drift_cosine"] = torch.tensor(drift, device=self.device)

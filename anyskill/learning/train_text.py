@@ -205,10 +205,10 @@ def _run_text_episode(env, act, record: bool) -> dict:
     lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
     fell = torch.zeros_like(alive)
     for step in range(int(env.max_episode_length)):
-        obs, _, done, _ = env.step(act(obs, step))
+        obs, _, done, extras = env.step(act(obs, step))
         sims.append(env.similarity.clone())
         lengths += alive.long()
-        fell |= env.env.terminated_t & alive
+        fell |= extras["fell"] & alive  # during any of the step's LLC steps
         alive &= ~done
         if not alive.any():
             break

@@ -86,8 +86,10 @@ class TestHLCEnv:
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(drop_reset_prob=1.0))
         dones = []
         for _ in range(8):
-            dones.append(env.step(torch.ones(N, D))[2].clone())
+            _, _, done, extras = env.step(torch.ones(N, D))
+            dones.append(done.clone())
         assert not any(d.any() for d in dones[:7]) and dones[7].all()
+        assert not extras["fell"].any() and not extras["time_outs"].any()  # cut by the rule, not a fall
         assert (env.drop_count == 0).all() and (env.episode_length_buf == 0).all()
 
     def test_no_similarity_reset_without_early_termination(self, base):
@@ -99,11 +101,14 @@ class TestHLCEnv:
         # zero LLC actions: the PD targets sit mid-range and the humanoid collapses within ~2 s
         base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu"), reset_mode="default", min_body_height={"head": 0.15}))
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False, w_latent=0.0))
+        fell = torch.zeros(N, dtype=torch.bool)
         for _ in range(20):
-            _, reward, done, _ = env.step(torch.ones(N, D))
+            _, reward, done, extras = env.step(torch.ones(N, D))
+            fell |= extras["fell"]
+            assert torch.equal(extras["fell"], done & ~extras["time_outs"])
             if done.all():
                 break
-        assert done.all()
+        assert done.all() and fell.all()  # a fall in any of the 5 LLC steps counts, not just in the last
         torch.testing.assert_close(reward, torch.zeros(N))  # the reset state earns nothing
 
     def test_empty_text_is_refused(self, base):
