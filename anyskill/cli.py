@@ -116,14 +116,14 @@ def _cmd_train_text(args) -> None:
 
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
-        early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device)
+        early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start)
     run_dir = Path(args.run_dir or f"runs/text/{_slug(env.text)}")
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
-               "overrides": overrides}
+               "overrides": overrides, "start": args.start}
     _write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
@@ -140,7 +140,7 @@ def _cmd_text_baselines(args) -> None:
 
     env, _, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward="cosine",
-        early_termination=True, num_envs=args.num_envs, device=args.device)
+        early_termination=True, num_envs=args.num_envs, device=args.device, start=args.start)
     result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), **text_baselines(env)}
     print(json.dumps(result, indent=2))
     if args.out:
@@ -162,7 +162,8 @@ def _cmd_eval_text(args) -> None:
         raise FileNotFoundError(f"no model_*.pt in {run_dir}")
     env, renderer, scorer_name, _ = build_text_env(
         cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
-        reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device)
+        reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
+        start=cfg.get("start", "rest"))  # runs from before the option started at rest
     train_cfg = make_hlc_train_cfg()
     apply_overrides(train_cfg, cfg.get("overrides") or [])  # the run's --set, so its checkpoint fits
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
@@ -355,6 +356,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")
     p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus"))
     p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")
+    p.add_argument("--start", default="reference", choices=("reference", "rest"),
+                   help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
@@ -379,6 +382,8 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("text-baselines", help="scores without an HLC: random latents, and the best single clip latent")
     p.add_argument("text")
+    p.add_argument("--start", default="reference", choices=("reference", "rest"),
+                   help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
     p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
     p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"))
     p.add_argument("--clip-checkpoint", default=None)

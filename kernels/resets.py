@@ -7,7 +7,8 @@ starts from a motion frame: a clip drawn by its sampling weight (inverse CDF ove
 ``clip_cdf``), a time uniform in the clip, and the state blended between the two nearest
 frames exactly as :meth:`anyskill.motion.MotionLib.state_at` does (positions and rates
 lerped, the root rotation slerped, joint angles lerped towards the next frame's nearest
-equivalent, then wrapped into their joint-range window). Otherwise it starts upright at rest.
+equivalent, then wrapped into their joint-range window), optionally moved horizontally to the
+world origin (``center_xy``). Otherwise it starts upright at rest.
 Body poses follow from Newton's FK over ``reset_mask``.
 """
 
@@ -48,6 +49,7 @@ def reset_worlds(
     seed: int,
     counter: wp.array[wp.int32],
     reference_prob: float,
+    center_xy: int,
     default_root_height: float,
     clip_cdf: wp.array[wp.float32],
     clip_start: wp.array[wp.int32],
@@ -106,6 +108,8 @@ def reset_worlds(
         g0 = clip_start[clip] + f0
         g1 = clip_start[clip] + wp.min(f0 + 1, n - 1)
         root_pos = wp.lerp(frame_root_pos[g0], frame_root_pos[g1], alpha)
+        if center_xy != 0:  # at the world origin, the clip's heading kept
+            root_pos = wp.vec3(0.0, 0.0, root_pos[2])
         root_rot = slerp_shortest(frame_root_rot[g0], frame_root_rot[g1], alpha)
         v = wp.lerp(frame_root_lin_vel[g0], frame_root_lin_vel[g1], alpha)
         av = wp.lerp(frame_root_ang_vel[g0], frame_root_ang_vel[g1], alpha)

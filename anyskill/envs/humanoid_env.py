@@ -44,6 +44,7 @@ class EnvConfig:
     max_root_distance: float = 1000.0  # [m] farther = diverged
     reset_mode: str = "reference"  # "reference": motion frames (needs a MotionLib); "default": the rest pose
     reference_init_prob: float = 1.0  # in "reference" mode, the share of resets from motion frames (AMP's hybrid init)
+    reference_centered: bool = False  # motion-frame starts at the world origin (x, y = 0; the clip's heading kept)
     default_root_height: float = 0.89  # [m] pelvis height of the rest pose (feet on the ground)
     seed: int = 0  # seeds the device-side reset sampling
     action_range_scale: float = 0.7  # PD target range = offset +- scale x joint range (AMP)
@@ -204,7 +205,7 @@ class HumanoidEnv(VecEnv):
             resets.reset_worlds,
             dim=self.num_envs,
             inputs=[self.terminated, self.truncated, self.force_reset, int(use_done_flags), c.seed, self.reset_counter,
-                    prob, c.default_root_height, *self._motion_table, s.root_q_start, s.root_qd_start,
+                    prob, int(c.reference_centered), c.default_root_height, *self._motion_table, s.root_q_start, s.root_qd_start,
                     int(s.body_index_np[0]), self.idx["dof_q_index"], self.idx["dof_qd_index"], s.body_com],
             outputs=[s.views.joint_q, s.views.joint_qd, self._episode_length, self.reset_mask, self.reset_clip, self.reset_time],
             device=self.wp_device,
@@ -233,6 +234,11 @@ class HumanoidEnv(VecEnv):
         }
         rewards = torch.zeros(self.num_envs, device=self.device)
         return self.get_observations(), rewards, dones, extras
+
+    def restart_reset_sampling(self) -> None:
+        """Make the next resets draw the same starts as the first ones after construction (world w's
+        n-th reset from then on is the same every time): for evaluations that compare policies."""
+        self.reset_counter.zero_()
 
     def divergence_total(self) -> int:
         """Worlds reset for numerical divergence since the env was built (reads the device counter)."""

@@ -23,17 +23,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DEFAULT_LLC", "build_text_env", "make_hlc_train_cfg", "default_projection_warmup", "train_text",
+__all__ = ["DEFAULT_LLC", "START_MODES", "build_text_env", "make_hlc_train_cfg", "default_projection_warmup", "train_text",
            "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
 """The exported LLC that train-text loads by default, relative to the checkout."""
 
 
+START_MODES = ("reference", "rest")
+"""Where HLC episodes start: ``reference``, a motion-library frame (clip by category weight, time
+uniform; the LLC's own training starts) moved to the world origin, the clip's heading kept; ``rest``,
+the asset's zero pose at rest, which the shipped LLC never saw in training: from it, it falls
+within ~1.5 s under 98% of the clip latents (README)."""
+
+
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
-                    early_termination: bool, num_envs: int | None, device: str | None):
+                    early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference"):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
-    ``models/llc_default.pt``), a humanoid env starting at rest, the renderer, the scorer and the reward."""
+    ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
+    the renderer, the scorer and the reward."""
     import warp as wp
 
     from ..envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
@@ -44,6 +52,8 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     from ..sim import SimConfig, resolve_device
     from .frozen_llc import FrozenLLC
 
+    if start not in START_MODES:
+        raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
     text = text.strip()
     if not text:
         raise ValueError('TEXT is empty: say what the humanoid should do, e.g. TEXT="raise both arms"')
@@ -54,7 +64,14 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
                                 f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
     frozen = FrozenLLC(llc_path, device=str(wp.device_to_torch(device)))
     n = num_envs or (1024 if device.startswith("cuda") else 4)
-    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=n, device=device), reset_mode="default"))
+    sim_cfg = SimConfig(num_worlds=n, device=device)
+    if start == "rest":
+        base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="default"))
+    else:
+        from ..motion import MotionLib
+
+        motion = MotionLib(device=str(wp.device_to_torch(device)))
+        base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="reference", reference_centered=True), motion_lib=motion)
     renderer = BatchRenderer(base.sim)
     scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)), clip_checkpoint=clip_checkpoint)
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
@@ -179,7 +196,8 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
 @torch.no_grad()
 def run_text_episode(env, act, *, record: bool = False, similarity_termination: bool = False) -> dict:
-    """One episode in every world of an ``HLCEnv`` from rest: ``act(obs, step) -> latents (N, D)``.
+    """One episode in every world of an ``HLCEnv``: ``act(obs, step) -> latents (N, D)``. World w
+    starts from the same state in every call (the env's first reset draws after construction).
 
     The episode runs its full length (300 LLC steps by default) and ends early only on a fall:
     the similarity-drop rule is a training device, and scoring with it on would cut a policy's
@@ -199,6 +217,7 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
 
 
 def _run_text_episode(env, act, record: bool) -> dict:
+    env.env.restart_reset_sampling()  # every policy scored from the same starts
     obs = env.reset()
     env.recorder = [env.body_poses()] if record else None
     sims, alive = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
@@ -224,28 +243,38 @@ def _run_text_episode(env, act, record: bool) -> dict:
 @torch.no_grad()
 def text_baselines(env) -> dict:
     """Scores without a trained HLC: a fresh random LLC latent every HLC step, and each clip held at one
-    latent (the LLC's first latent of every clip) for the whole episode, of which the best is reported."""
+    latent (the LLC's first latent of every clip) for the whole episode, of which the best is reported;
+    with their fall rates and episode lengths (HLC steps) from rest."""
     gen = torch.Generator(device=env.device).manual_seed(0)
     pool = env.llc_latents
 
     def random_latent(obs, step):
         return pool[torch.randint(len(pool), (env.num_envs,), device=env.device, generator=gen)]
 
-    random = run_text_episode(env, random_latent)["score"].mean().item()
+    rand = run_text_episode(env, random_latent)
     clip_ids = env.llc.latent_clip.to(env.device)
     first = torch.unique(clip_ids, return_inverse=False)
     firsts = torch.stack([torch.nonzero(clip_ids == c)[0, 0] for c in first])
-    best, best_clip = -1e9, None
+    scores, lengths, fell = [], [], []
     for lo in range(0, len(firsts), env.num_envs):
         idx = firsts[lo : lo + env.num_envs]
         z = pool[torch.cat([idx, idx[:1].expand(env.num_envs - len(idx))])]
-        scores = run_text_episode(env, lambda obs, step: z)["score"][: len(idx)]
-        k = int(scores.argmax())
-        if scores[k] > best:
-            best, best_clip = float(scores[k]), int(clip_ids[idx[k]])
+        ep = run_text_episode(env, lambda obs, step: z)
+        scores.append(ep["score"][: len(idx)])
+        lengths.append(ep["lengths"][: len(idx)])
+        fell.append(ep["fell"][: len(idx)])
+    scores, lengths, fell = torch.cat(scores), torch.cat(lengths), torch.cat(fell)
+    k = int(scores.argmax())
+    best_clip = int(clip_ids[firsts[k]])
     names = getattr(env.llc, "clip_names", None)
-    return {"random_latent_score": round(random, 3), "best_clip_latent_score": round(best, 3),
-            "best_clip": names[best_clip] if names else best_clip}
+    return {"random_latent_score": round(float(rand["score"].mean()), 3),
+            "random_latent_fall_rate": float(rand["fell"].float().mean()),
+            "random_latent_episode_hlc_steps": float(rand["lengths"].float().mean()),
+            "best_clip_latent_score": round(float(scores[k]), 3),
+            "best_clip": names[best_clip] if names else best_clip,
+            "best_clip_fell": bool(fell[k]), "best_clip_episode_hlc_steps": int(lengths[k]),
+            "clip_latent_fall_rate": float(fell.float().mean()),
+            "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 
 
 @torch.no_grad()

@@ -66,6 +66,9 @@ def test_baselines_score_random_and_single_clip_latents():
     out = text_baselines(env)
     assert out["best_clip"] in llc.clip_names
     assert 0 < out["random_latent_score"] <= 100 and 0 < out["best_clip_latent_score"] <= 100
+    # episodes of 10 LLC steps: at most 2 HLC steps
+    assert 0.0 <= out["random_latent_fall_rate"] <= 1.0 and 0.0 <= out["clip_latent_fall_rate"] <= 1.0
+    assert 1 <= out["best_clip_episode_hlc_steps"] <= 2 and 1 <= out["clip_latent_episode_hlc_steps"] <= 2
     # the 4 clips' first latents were tried, in batches of 3 worlds
     tried = {tuple(row.tolist()) for z in llc.seen for row in z}
     assert {tuple(llc.latents[i].tolist()) for i in (0, 2, 4, 6)} <= tried
@@ -148,3 +151,29 @@ def test_evaluation_episodes_run_full_length_unless_the_drop_rule_is_asked_for()
     cut = run_text_episode(env, act, similarity_termination=True)
     assert (cut["lengths"] == 8).all()
     assert env.cfg_hlc.early_termination  # the env's own setting is back for training
+
+
+def test_reference_starts_are_centred_and_the_same_for_every_scored_policy():
+    from anyskill.motion import MotionLib
+
+    motion = MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz", "h_t_Mma_Kick.npz"])
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=3, device="cpu"), reset_mode="reference",
+                                 reference_centered=True, episode_length=10), motion_lib=motion)  # fmt: skip
+    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x")
+    for _ in range(3):  # training moves the reset sampling on
+        env.step(torch.ones(3, D))
+    a = run_text_episode(env, lambda obs, step: torch.ones(3, D), record=True)["frames"][:, 0]
+    b = run_text_episode(env, lambda obs, step: -torch.ones(3, D), record=True)["frames"][:, 0]
+    torch.testing.assert_close(a, b)  # (worlds, bodies, 7) first frames
+    torch.testing.assert_close(a[:, 0, :2], torch.zeros(3, 2))  # pelvis at the world origin
+    assert (a[0] - a[1]).abs().max() > 1e-3  # worlds start from different frames
+
+
+def test_unknown_start_is_refused():
+    import pytest
+
+    from anyskill.learning.train_text import build_text_env
+
+    with pytest.raises(ValueError, match="start must be one of"):
+        build_text_env("x", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine", early_termination=True,
+                       num_envs=1, device="cpu", start="sitting")

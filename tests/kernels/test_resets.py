@@ -35,7 +35,7 @@ def _table():
             a(dof), a(dof_next), a(dof_vel), a(np.array([0.0, 0.0], np.float32))]
 
 
-def _run(n, done, *, prob=1.0, seed=1, com=(0.0, 0.0, 0.0)):
+def _run(n, done, *, prob=1.0, seed=1, com=(0.0, 0.0, 0.0), center=0):
     q = wp.array(np.full((n, 7 + D), 9.0, np.float32), dtype=wp.float32, device=DEV)
     qd = wp.array(np.full((n, 6 + D), 9.0, np.float32), dtype=wp.float32, device=DEV)
     ep = wp.array(np.full(n, 7, np.int32), dtype=wp.int32, device=DEV)
@@ -44,7 +44,7 @@ def _run(n, done, *, prob=1.0, seed=1, com=(0.0, 0.0, 0.0)):
     b = lambda x: wp.array(np.asarray(x, bool), dtype=wp.bool, device=DEV)  # noqa: E731
     wp.launch(
         resets.reset_worlds, dim=n,
-        inputs=[b(done), b(np.zeros(n)), b(np.zeros(n)), 1, seed, wp.zeros(1, dtype=wp.int32, device=DEV), prob, 0.9,
+        inputs=[b(done), b(np.zeros(n)), b(np.zeros(n)), 1, seed, wp.zeros(1, dtype=wp.int32, device=DEV), prob, center, 0.9,
                 *_table(), 0, 0, 0, wp.array([7, 8], dtype=wp.int32, device=DEV), wp.array([6, 7], dtype=wp.int32, device=DEV),
                 wp.array(np.tile(np.array(com, np.float32), (n, 1, 1)), dtype=wp.vec3, device=DEV)],
         outputs=[q, qd, ep, out["reset_mask"], out["reset_clip"], out["reset_time"]], device=DEV,
@@ -79,6 +79,14 @@ class TestResetWorlds:
                 np.testing.assert_allclose(q[w, 7], 1.0 + 0.5 * x, atol=1e-5)
             np.testing.assert_allclose(q[w, 3:7], [0, 0, 0, 1], atol=1e-6)
             np.testing.assert_allclose(qd[w, 6:8], 1.0, atol=1e-6)
+
+    def test_centred_starts_keep_height_rotation_and_joints(self):
+        q, qd, _, out = _run(16, np.ones(16))
+        qc, qdc, _, outc = _run(16, np.ones(16), center=1)
+        assert (out["reset_clip"] == outc["reset_clip"]).all() and (out["reset_time"] == outc["reset_time"]).all()
+        assert np.abs(q[:, :2]).max() > 0.1 and (qc[:, :2] == 0).all()
+        np.testing.assert_array_equal(qc[:, 2:], q[:, 2:])
+        np.testing.assert_array_equal(qdc, qd)
 
     def test_root_velocity_is_converted_to_the_centre_of_mass(self):
         _, qd, _, _ = _run(2, [True, True], com=(0.1, 0.0, 0.0))
