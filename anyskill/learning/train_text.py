@@ -295,7 +295,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     scores = {
         "text": env.text,
         "scorer": scorer_name,
-        "episode": "from rest, full length (ends early only on a fall)",
+        "episode": "full length (ends early only on a fall), from the same start states as every scored policy",
         "similarity_score": round(100.0 * float(per_world.mean()), 3),
         "similarity_score_best_world": round(100.0 * float(per_world[best]), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
