@@ -177,3 +177,16 @@ def test_unknown_start_is_refused():
     with pytest.raises(ValueError, match="start must be one of"):
         build_text_env("x", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine", early_termination=True,
                        num_envs=1, device="cpu", start="sitting")
+
+
+def test_reward_weights_reach_the_env():
+    import pytest
+
+    from anyskill.learning.train_text import build_text_env
+    from anyskill.rewards.offline_scorer import minilm_available
+
+    if not minilm_available():
+        pytest.skip("MiniLM weights not installed")
+    env, _, _, _ = build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
+                                  early_termination=True, num_envs=1, device="cpu", w_text=3.0, w_latent=0.0)  # fmt: skip
+    assert (env.cfg_hlc.w_text, env.cfg_hlc.w_latent) == (3.0, 0.0)
