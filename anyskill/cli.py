@@ -136,6 +136,13 @@ def _cmd_train_text(args) -> None:
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
 
 
+def _add_start_arg(p) -> None:
+    """``--start`` of the HLC commands (the choices are ``train_text.START_MODES``, not imported here to keep
+    ``--help`` free of torch)."""
+    p.add_argument("--start", default="reference", choices=("reference", "rest"),
+                   help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
+
+
 def _cmd_text_baselines(args) -> None:
     from .learning.train_text import build_text_env, text_baselines
 
@@ -360,8 +367,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")
     p.add_argument("--w-text", type=float, default=None, help="weight of the text-similarity reward (default 1.0)")
     p.add_argument("--w-latent", type=float, default=None, help="weight of the latent prior exp(-4||z - z_hat||) (default 0.1)")
-    p.add_argument("--start", default="reference", choices=("reference", "rest"),
-                   help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
+    _add_start_arg(p)
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
@@ -386,8 +392,7 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("text-baselines", help="scores without an HLC: random latents, and the best single clip latent")
     p.add_argument("text")
-    p.add_argument("--start", default="reference", choices=("reference", "rest"),
-                   help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
+    _add_start_arg(p)
     p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
     p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"))
     p.add_argument("--clip-checkpoint", default=None)

@@ -1,6 +1,6 @@
 """Batched ray casting of primitive shapes: one thread per pixel of every world, one launch.
 
-Three kernels, each with one launcher:
+Four kernels, each with one launcher:
 
 - :func:`compute_camera_poses` (one thread per world): a look-at camera per world, aimed at a
   body's origin from a fixed eye point (or one that follows the body horizontally), z up.

@@ -1,6 +1,6 @@
 """Collect runs/text_table/<i>/{scores,baselines}.json into a markdown table and JSON (stdout and <root>/table.json).
 
-Scores are over full-length evaluation episodes from rest (only a fall ends one early); the last
+Scores are over full-length evaluation episodes (only a fall ends one early); the last
 column scores the same policy with training's similarity-drop rule on, as the earlier tables did."""
 
 from __future__ import annotations

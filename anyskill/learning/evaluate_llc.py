@@ -92,11 +92,6 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     return torch.stack(features), torch.stack(bodies), fell
 
 
-def _start_state(st) -> SimpleNamespace:
-    """The fields of a motion state that ``HumanoidEnv.reset_to`` takes."""
-    return SimpleNamespace(**{k: getattr(st, k) for k in ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")})
-
-
 def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, fidelity_seconds: float = 4.0,
                  num_videos: int = 8, run_dir: str | Path | None = None) -> dict:
     """Write eval.json, llc_grid.gif and (if ``run_dir`` has logs) curves.png into ``out_dir``; return the metrics."""
@@ -116,7 +111,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     _, _, fell = _fixed_latent_rollout(runner, z_random, episode_steps)
     fall_rate = float(fell.float().mean())
     st = ml.state_at(win_clips, win_starts.float() / ml.fps.to(win_starts.device)[win_clips])
-    _, _, fell_matched = _fixed_latent_rollout(runner, z_random, episode_steps, _start_state(st))
+    _, _, fell_matched = _fixed_latent_rollout(runner, z_random, episode_steps, st)
     fall_rate_matched = float(fell_matched.float().mean())
 
     # latent fidelity: one world per clip (in chunks of num_envs worlds)
@@ -130,7 +125,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
         pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
         st = ml.state_at(pad, torch.zeros(n, device=feats.device))
-        f, bodies, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, _start_state(st))
+        f, bodies, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
         with torch.inference_mode():
             made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
         z_made.append(made)

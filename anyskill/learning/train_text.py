@@ -246,7 +246,7 @@ def _run_text_episode(env, act, record: bool) -> dict:
 def text_baselines(env) -> dict:
     """Scores without a trained HLC: a fresh random LLC latent every HLC step, and each clip held at one
     latent (the LLC's first latent of every clip) for the whole episode, of which the best is reported;
-    with their fall rates and episode lengths (HLC steps) from rest."""
+    with their fall rates and episode lengths (HLC steps), from the same starts as :func:`run_text_episode`'s."""
     gen = torch.Generator(device=env.device).manual_seed(0)
     pool = env.llc_latents
 
