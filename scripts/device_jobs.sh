@@ -5,6 +5,8 @@
 #   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest $RUN checkpoint -> $OUT
 #   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
 #   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
+#   bash scripts/device_jobs.sh sweep MINUTES TEXT 'ARGS' ...   train-text runs of one instruction side by side,
+#                                                        one per quoted ARGS string, then its baselines -> $OUT
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
 set -u
 source /tmp/anyskill-env.sh
@@ -44,6 +46,22 @@ text)
   wait
   for f in /tmp/text/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done
   tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' . ;;
+sweep)
+  minutes=$1; text=$2; shift 2
+  llc=${LLC:-$PWD/models/llc_default.pt}
+  mkdir -p /tmp/sweep
+  i=0
+  for args in "$@"; do  # the runs share the GPU (timings are not single-run timings)
+    echo "$args" > "/tmp/sweep/$i.args"
+    # shellcheck disable=SC2086
+    OMP_NUM_THREADS=3 python -m anyskill.cli train-text "$text" --scorer offline --max-minutes "$minutes" --run-dir "/tmp/sweep/$i" \
+      --llc "$llc" $args > "/tmp/sweep/$i.log" 2>&1 &
+    i=$((i + 1))
+  done
+  wait
+  python -m anyskill.cli text-baselines "$text" --scorer offline --llc "$llc" --out /tmp/sweep/baselines.json > /tmp/sweep/baselines.log 2>&1
+  for f in /tmp/sweep/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done
+  tar czf "$OUT/sweep_runs.tgz" -C /tmp/sweep --exclude='model_*.pt' --exclude='*.log' . ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &
   bash "$0" text "$@"

@@ -20,17 +20,19 @@ def main(root: str = "runs/text_table") -> None:
         s, b = json.loads(scores.read_text()), json.loads(base.read_text())
         rows.append({"text": s["text"], "trained": s["similarity_score"], "random_latent": b["random_latent_score"],
                      "best_clip_latent": b["best_clip_latent_score"], "best_clip": b["best_clip"],
+                     "best_clip_latent_all_starts": b.get("best_clip_latent_score_all_starts"),
                      "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
                      "trained_drop_rule": s.get("similarity_score_drop_rule"),
                      "episode_hlc_steps_drop_rule": s.get("mean_episode_length_hlc_steps_drop_rule"),
                      "worlds": s["num_worlds"], "scorer": s["scorer"]})
-    print("| instruction | trained HLC | random latents | best single clip latent (clip) | HLC episode (HLC steps) "
-          "| HLC fall rate | trained HLC, drop rule on (HLC steps) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| instruction | trained HLC | random latents | best single clip latent (clip) | that latent from every start "
+          "| HLC episode (HLC steps) | HLC fall rate | trained HLC, drop rule on (HLC steps) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         cut = "-" if r["trained_drop_rule"] is None else f"{r['trained_drop_rule']:.2f} ({r['episode_hlc_steps_drop_rule']:.0f})"
+        every = "-" if r["best_clip_latent_all_starts"] is None else f"{r['best_clip_latent_all_starts']:.2f}"
         print(f"| {r['text']} | {r['trained']:.2f} | {r['random_latent']:.2f} | {r['best_clip_latent']:.2f} "
-              f"({r['best_clip'].removesuffix('.npz')}) | {r['episode_hlc_steps']:.0f} | {r['fall_rate']:.2f} | {cut} |")
+              f"({r['best_clip'].removesuffix('.npz')}) | {every} | {r['episode_hlc_steps']:.0f} | {r['fall_rate']:.2f} | {cut} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 

@@ -245,8 +245,10 @@ def _run_text_episode(env, act, record: bool) -> dict:
 @torch.no_grad()
 def text_baselines(env) -> dict:
     """Scores without a trained HLC: a fresh random LLC latent every HLC step, and each clip held at one
-    latent (the LLC's first latent of every clip) for the whole episode, of which the best is reported;
-    with their fall rates and episode lengths (HLC steps), from the same starts as :func:`run_text_episode`'s."""
+    latent (the LLC's first latent of every clip) for the whole episode, one clip per world, of which
+    the best is reported and then scored again from every world's start (``..._all_starts``: the fair
+    comparison with a trained policy, which is scored over all starts); with fall rates and episode
+    lengths (HLC steps), from the same starts as :func:`run_text_episode`'s."""
     gen = torch.Generator(device=env.device).manual_seed(0)
     pool = env.llc_latents
 
@@ -269,12 +271,18 @@ def text_baselines(env) -> dict:
     k = int(scores.argmax())
     best_clip = int(clip_ids[firsts[k]])
     names = getattr(env.llc, "clip_names", None)
+    # the best of 93 one-world screenings is biased upwards (the max of noisy numbers, each from one
+    # start): the chosen clip's latent is scored again from every world's start
+    z_best = pool[firsts[k]].expand(env.num_envs, -1)
+    every = run_text_episode(env, lambda obs, step: z_best)
     return {"random_latent_score": round(float(rand["score"].mean()), 3),
             "random_latent_fall_rate": float(rand["fell"].float().mean()),
             "random_latent_episode_hlc_steps": float(rand["lengths"].float().mean()),
             "best_clip_latent_score": round(float(scores[k]), 3),
             "best_clip": names[best_clip] if names else best_clip,
             "best_clip_fell": bool(fell[k]), "best_clip_episode_hlc_steps": int(lengths[k]),
+            "best_clip_latent_score_all_starts": round(float(every["score"].mean()), 3),
+            "best_clip_latent_fall_rate_all_starts": float(every["fell"].float().mean()),
             "clip_latent_fall_rate": float(fell.float().mean()),
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 

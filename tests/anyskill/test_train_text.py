@@ -66,6 +66,11 @@ def test_baselines_score_random_and_single_clip_latents():
     out = text_baselines(env)
     assert out["best_clip"] in llc.clip_names
     assert 0 < out["random_latent_score"] <= 100 and 0 < out["best_clip_latent_score"] <= 100
+    # the best clip's latent (its first) is scored again from every world's start
+    best = 2 * llc.clip_names.index(out["best_clip"])
+    again = run_text_episode(env, lambda obs, step: llc.latents[best].expand(3, -1))
+    assert out["best_clip_latent_score_all_starts"] == round(float(again["score"].mean()), 3)
+    assert out["best_clip_latent_fall_rate_all_starts"] == float(again["fell"].float().mean())
     # episodes of 10 LLC steps: at most 2 HLC steps
     assert 0.0 <= out["random_latent_fall_rate"] <= 1.0 and 0.0 <= out["clip_latent_fall_rate"] <= 1.0
     assert 1 <= out["best_clip_episode_hlc_steps"] <= 2 and 1 <= out["clip_latent_episode_hlc_steps"] <= 2
