@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DEFAULT_LLC", "START_MODES", "build_text_env", "make_hlc_train_cfg", "default_projection_warmup", "train_text",
+__all__ = ["DEFAULT_LLC", "START_MODES", "build_text_env", "make_hlc_train_cfg", "scale_actor_mean_init", "default_projection_warmup", "train_text",
            "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
@@ -88,6 +88,10 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
     return {
         "num_steps_per_env": num_steps_per_env,
         "save_interval": save_interval,
+        # the actor's output layer is scaled by this at init (ours; read by train_text, not rsl-rl):
+        # ASE's HLC starts its mean near 0 (uniform(-0.01, 0.01)) with a fixed std, so the first
+        # latents z = normalize(mean + noise) are spread over the sphere instead of one direction
+        "actor_mean_init_scale": 1.0,
         "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
         "logger": "tensorboard",
         "algorithm": {"class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
@@ -97,9 +101,18 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
                   # z = normalize(action): at init the mean action has norm ~0.8 (0.1 per dim), so a std of
                   # 0.5 (noise norm 4) made every sampled direction nearly random and the deterministic
                   # policy never tried; 0.02 keeps samples within ~12 degrees of the mean's direction
-                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.02}},
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.02, "learn_std": True}},
         "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True},
     }
+
+
+@torch.no_grad()
+def scale_actor_mean_init(runner, scale: float) -> None:
+    """Multiply the actor's output layer (weights and bias) by ``scale``: 1 leaves rsl-rl's init."""
+    if scale != 1.0:
+        last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.weight.mul_(scale)
+        last.bias.mul_(scale)
 
 
 def default_projection_warmup(iterations: int) -> int:
@@ -137,6 +150,7 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     runner = AtomicRunner(hlc_env, train_cfg, log_dir=str(run_dir), device=hlc_env.device)
+    scale_actor_mean_init(runner, train_cfg.get("actor_mean_init_scale", 1.0))
     runner.logger.git_status_repos = [str(REPO_ROOT / "anyskill")]
     bar = tqdm(total=iterations, desc=f"train-text {hlc_env.text[:30]!r}", unit="it", disable=not progress)
     update = runner.alg.update

@@ -58,6 +58,21 @@ def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
     assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt"]
 
 
+def test_actor_mean_init_scale_shrinks_the_output_layer(tmp_path):
+    from anyskill.learning.runner import AtomicRunner
+    from anyskill.learning.train_text import scale_actor_mean_init
+
+    env = _stand_in_env(2)
+    cfg = _tiny_cfg(2, save_interval=100, hidden=8)
+    runner = AtomicRunner(env, cfg, log_dir=None, device="cpu")
+    obs = env.get_observations()
+    before = runner.alg.actor(obs).clone()
+    bias = runner.alg.actor.mlp[-1].bias.clone()
+    scale_actor_mean_init(runner, 0.01)
+    torch.testing.assert_close(runner.alg.actor(obs), 0.01 * before)
+    torch.testing.assert_close(runner.alg.actor.mlp[-1].bias, 0.01 * bias)
+
+
 def test_baselines_score_random_and_single_clip_latents():
     from anyskill.learning.train_text import text_baselines
 
