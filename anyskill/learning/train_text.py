@@ -89,19 +89,20 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
         "num_steps_per_env": num_steps_per_env,
         "save_interval": save_interval,
         # the actor's output layer is scaled by this at init (ours; read by train_text, not rsl-rl):
-        # ASE's HLC starts its mean near 0 (uniform(-0.01, 0.01)) with a fixed std, so the first
-        # latents z = normalize(mean + noise) are spread over the sphere instead of one direction
-        "actor_mean_init_scale": 1.0,
+        # as ASE's HLC (mean ~ uniform(-0.01, 0.01), fixed std), the first latents
+        # z = normalize(mean + noise) are spread over the sphere instead of around one direction
+        "actor_mean_init_scale": 0.01,
         "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
         "logger": "tensorboard",
         "algorithm": {"class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
-                      "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0, "entropy_coef": 0.0, "learning_rate": 1e-4,
-                      "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01},
+                      "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0, "entropy_coef": 0.0, "learning_rate": 3e-4,
+                      # a fixed rate: the adaptive schedule (KL target 0.01) cut the rate to its 1e-5
+                      # floor in the first iteration and kept it there (KL over 64 dims of a small std)
+                      "max_grad_norm": 1.0, "schedule": "fixed", "desired_kl": 0.01},
         "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True,
-                  # z = normalize(action): at init the mean action has norm ~0.8 (0.1 per dim), so a std of
-                  # 0.5 (noise norm 4) made every sampled direction nearly random and the deterministic
-                  # policy never tried; 0.02 keeps samples within ~12 degrees of the mean's direction
-                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.02, "learn_std": True}},
+                  # a fixed std of 0.1 (ASE's HLC: exp(-2.3)); with the mean near 0 at init, exploration
+                  # starts over the whole sphere and narrows as the mean grows
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1, "learn_std": False}},
         "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "relu", "obs_normalization": True},
     }
 
