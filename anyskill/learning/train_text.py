@@ -222,7 +222,8 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     (``similarity_termination=True`` keeps the env's rule, for comparison).
 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
-    start included), ``lengths`` (HLC steps), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
+    start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
+    a fall count as 0, so falling early cannot raise it), ``lengths`` (HLC steps), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
     with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
     """
     rule = env.cfg_hlc.early_termination
@@ -250,7 +251,9 @@ def _run_text_episode(env, act, record: bool) -> dict:
             break
     sim = torch.stack(sims, dim=1)
     valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
-    out = {"score": 100.0 * (sim * valid).sum(1) / valid.sum(1), "lengths": lengths, "fell": fell, "similarity": sim}
+    total = 100.0 * (sim * valid).sum(1)
+    out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (int(env.max_episode_length) + 1),
+           "lengths": lengths, "fell": fell, "similarity": sim}
     if record:
         out["frames"] = torch.stack(env.recorder, dim=1)
         env.recorder = None
@@ -291,12 +294,14 @@ def text_baselines(env) -> dict:
     z_best = pool[firsts[k]].expand(env.num_envs, -1)
     every = run_text_episode(env, lambda obs, step: z_best)
     return {"random_latent_score": round(float(rand["score"].mean()), 3),
+            "random_latent_score_falls_as_zero": round(float(rand["score_falls_as_zero"].mean()), 3),
             "random_latent_fall_rate": float(rand["fell"].float().mean()),
             "random_latent_episode_hlc_steps": float(rand["lengths"].float().mean()),
             "best_clip_latent_score": round(float(scores[k]), 3),
             "best_clip": names[best_clip] if names else best_clip,
             "best_clip_fell": bool(fell[k]), "best_clip_episode_hlc_steps": int(lengths[k]),
             "best_clip_latent_score_all_starts": round(float(every["score"].mean()), 3),
+            "best_clip_latent_score_all_starts_falls_as_zero": round(float(every["score_falls_as_zero"].mean()), 3),
             "best_clip_latent_fall_rate_all_starts": float(every["fell"].float().mean()),
             "clip_latent_fall_rate": float(fell.float().mean()),
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
@@ -323,6 +328,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         "episode": "full length (ends early only on a fall), from the same start states as every scored policy",
         "similarity_score": round(100.0 * float(per_world.mean()), 3),
         "similarity_score_best_world": round(100.0 * float(per_world[best]), 3),
+        "similarity_score_falls_as_zero": round(float(ep["score_falls_as_zero"].mean()), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
         "fall_rate": float(ep["fell"].float().mean()),
         "num_worlds": env.num_envs,

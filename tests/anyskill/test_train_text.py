@@ -210,3 +210,15 @@ def test_reward_weights_reach_the_env():
     env, _, _, _ = build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
                                   early_termination=True, num_envs=1, device="cpu", w_text=3.0, w_latent=0.0)  # fmt: skip
     assert (env.cfg_hlc.w_text, env.cfg_hlc.w_latent) == (3.0, 0.0)
+
+
+def test_a_fall_scores_zero_for_the_rest_of_the_episode_in_the_falls_as_zero_score():
+    # zero LLC actions from rest: the humanoid collapses within ~2 s of a 4 s episode
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default",
+                                 min_body_height={"head": 0.15}, episode_length=120))  # fmt: skip
+    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
+    ep = run_text_episode(env, lambda obs, step: torch.ones(2, D))
+    assert ep["fell"].all() and (ep["lengths"] < env.max_episode_length).all()
+    alive = ep["lengths"].float() + 1  # the start and every step up to the fall
+    torch.testing.assert_close(ep["score_falls_as_zero"], ep["score"] * alive / (env.max_episode_length + 1))
+    assert (ep["score_falls_as_zero"] < ep["score"]).all()
