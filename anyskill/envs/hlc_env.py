@@ -45,6 +45,11 @@ class HLCConfig:
     early_termination: bool = True
     drop_patience: int = 8
     drop_reset_prob: float = 0.8
+    # > 0: the LLC gets normalize(softmax(z . L / t) @ L) over its latent set L instead of z, a soft
+    # nearest latent (ours; None: z itself, as the paper). The LLC was trained on encoder latents
+    # only; a policy's z sat as far from that set as a random direction (nearest cosine ~0.3) and
+    # made it fall, and exp(-4 ||z - z_hat||) is ~0.01 there, too flat to pull z back
+    manifold_temperature: float | None = None
     seed: int = 0
 
 
@@ -101,6 +106,14 @@ class HLCEnv(VecEnv):
         best = (cand - z[:, None]).norm(dim=-1).argmin(dim=-1)
         return cand[torch.arange(z.shape[0], device=self.device), best]
 
+    def llc_latent(self, z: torch.Tensor) -> torch.Tensor:
+        """(N, D) the latent the LLC is given for the policy's unit z (see ``manifold_temperature``)."""
+        t = self.cfg_hlc.manifold_temperature
+        if not t:
+            return z
+        w = torch.softmax(z @ self.llc_latents.T / t, dim=-1)
+        return F.normalize(w @ self.llc_latents, dim=-1)
+
     def get_observations(self) -> TensorDict:
         return TensorDict({"policy": self.env.obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
 
@@ -114,7 +127,7 @@ class HLCEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         c = self.cfg_hlc
-        z = F.normalize(actions.to(self.device).float(), dim=-1)
+        z = self.llc_latent(F.normalize(actions.to(self.device).float(), dim=-1))
         done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         timeout, fell = torch.zeros_like(done), torch.zeros_like(done)
         for _ in range(c.llc_steps):

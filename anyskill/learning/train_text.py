@@ -39,10 +39,12 @@ within ~1.5 s under 98% of the clip latents (README)."""
 
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
                     early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference",
-                    w_text: float | None = None, w_latent: float | None = None):
+                    w_text: float | None = None, w_latent: float | None = None,
+                    manifold_temperature: float | None = None):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
     ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
-    the renderer, the scorer and the reward (weights ``w_text`` / ``w_latent``; None: :class:`HLCConfig`'s)."""
+    the renderer, the scorer and the reward (weights ``w_text`` / ``w_latent`` and
+    ``manifold_temperature``, 0 for off; None: :class:`HLCConfig`'s)."""
     import warp as wp
 
     from ..envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
@@ -76,7 +78,8 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     renderer = BatchRenderer(base.sim)
     scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)), clip_checkpoint=clip_checkpoint)
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
-    weights = {k: float(v) for k, v in (("w_text", w_text), ("w_latent", w_latent)) if v is not None}
+    weights = {k: float(v) for k, v in (("w_text", w_text), ("w_latent", w_latent),
+                                        ("manifold_temperature", manifold_temperature)) if v is not None}
     env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination, **weights),
                  text_reward=make_text_reward(reward, **reward_kwargs))
     return env, renderer, scorer_name, llc_path
