@@ -1,7 +1,7 @@
 """Collect runs/text_table/<i>/{scores,baselines}.json into a markdown table and JSON (stdout and <root>/table.json).
 
-Scores are over full-length evaluation episodes (only a fall ends one early); the last
-column scores the same policy with training's similarity-drop rule on, as the earlier tables did."""
+Scores are over full-length evaluation episodes (only a fall ends one early): the mean over the
+steps alive, and in brackets the sum over the full length with the steps after a fall as 0."""
 
 from __future__ import annotations
 
@@ -24,18 +24,27 @@ def main(root: str = "runs/text_table") -> None:
                      "trained_falls_as_zero": s.get("similarity_score_falls_as_zero"),
                      "random_latent_falls_as_zero": b.get("random_latent_score_falls_as_zero"),
                      "best_clip_latent_all_starts_falls_as_zero": b.get("best_clip_latent_score_all_starts_falls_as_zero"),
+                     "random_fall_rate": b["random_latent_fall_rate"],
+                     "best_clip_fall_rate_all_starts": b.get("best_clip_latent_fall_rate_all_starts"),
                      "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
                      "trained_drop_rule": s.get("similarity_score_drop_rule"),
                      "episode_hlc_steps_drop_rule": s.get("mean_episode_length_hlc_steps_drop_rule"),
                      "worlds": s["num_worlds"], "scorer": s["scorer"]})
-    print("| instruction | trained HLC | random latents | best single clip latent (clip) | that latent from every start "
-          "| HLC episode (HLC steps) | HLC fall rate | trained HLC, drop rule on (HLC steps) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| instruction | trained HLC | random latents | best clip latent from every start (clip) "
+          "| best clip, one-world screening | fall rate: trained / random / best clip |")
+    print("| --- | --- | --- | --- | --- | --- |")
+
+    def pair(a, b):  # score over the steps alive (score with the steps after a fall as 0)
+        return f"{a:.1f}" if b is None else f"{a:.1f} ({b:.1f})"
+
     for r in rows:
-        cut = "-" if r["trained_drop_rule"] is None else f"{r['trained_drop_rule']:.2f} ({r['episode_hlc_steps_drop_rule']:.0f})"
-        every = "-" if r["best_clip_latent_all_starts"] is None else f"{r['best_clip_latent_all_starts']:.2f}"
-        print(f"| {r['text']} | {r['trained']:.2f} | {r['random_latent']:.2f} | {r['best_clip_latent']:.2f} "
-              f"({r['best_clip'].removesuffix('.npz')}) | {every} | {r['episode_hlc_steps']:.0f} | {r['fall_rate']:.2f} | {cut} |")
+        every = "-" if r["best_clip_latent_all_starts"] is None else pair(r["best_clip_latent_all_starts"],
+                                                                         r["best_clip_latent_all_starts_falls_as_zero"])
+        falls = f"{r['fall_rate']:.2f} / {r['random_fall_rate']:.2f} / " + (
+            "-" if r["best_clip_fall_rate_all_starts"] is None else f"{r['best_clip_fall_rate_all_starts']:.2f}")
+        print(f"| {r['text']} | {pair(r['trained'], r['trained_falls_as_zero'])} "
+              f"| {pair(r['random_latent'], r['random_latent_falls_as_zero'])} "
+              f"| {every} ({r['best_clip'].removesuffix('.npz')}) | {r['best_clip_latent']:.1f} | {falls} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 
