@@ -375,7 +375,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
-    p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 4 on CPU)")
+    p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 16 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")
     p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")

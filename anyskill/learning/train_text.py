@@ -66,7 +66,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
         raise FileNotFoundError(f"no LLC at {llc_path}: train one (make train-llc) and export it "
                                 f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
     frozen = FrozenLLC(llc_path, device=str(wp.device_to_torch(device)))
-    n = num_envs or (1024 if device.startswith("cuda") else 4)
+    n = num_envs or (1024 if device.startswith("cuda") else 16)  # CPU: 16 learn faster per minute than 4
     sim_cfg = SimConfig(num_worlds=n, device=device)
     if start == "rest":
         base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="default"))
