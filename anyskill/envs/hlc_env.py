@@ -10,7 +10,8 @@ The reward after those steps is
 (the text term is any variant of ``anyskill.rewards.variants``; plain cosine by default) with f_agent from a scorer (CLIP on rendered images, or the offline scorer on the state;
 anything with ``agent_features(env) -> (N, D)`` and ``text_features(texts) -> (M, D)``) and
 z_hat the LLC latent nearest to z among ``latent_candidates`` drawn from the LLC's set (the
-official code's best match; keeps z on the manifold of natural motions).
+official code's best match; keeps z on the manifold of natural motions). ``manifold_temperature``
+(off by default) hands the LLC a soft nearest latent of its set instead of z itself.
 
 Early termination as the paper states: the humanoid env resets a world whose head is under
 0.15 m (``EnvConfig.min_body_height``); here, a world whose similarity dropped

@@ -60,6 +60,19 @@ class TestHLCEnv:
         assert llc.calls == 5 and env.max_episode_length == 60
         torch.testing.assert_close(llc.seen[0].norm(dim=-1), torch.ones(N))
 
+    def test_manifold_temperature_hands_the_llc_a_soft_nearest_latent(self, base):
+        llc = CountingLLC()  # latents: the D axes
+        action = torch.zeros(N, D)
+        action[:, 3], action[:, 5] = 1.0, 0.5  # nearest axis: 3
+        HLCEnv(base, llc, HeadHeightScorer(), "x").step(action)
+        torch.testing.assert_close(llc.seen[-1], F.normalize(action, dim=-1))  # off: z itself, as the paper
+        HLCEnv(base, llc, HeadHeightScorer(), "x", HLCConfig(manifold_temperature=0.01)).step(action)
+        torch.testing.assert_close(llc.seen[-1], llc.latents[3].expand(N, D), atol=1e-6, rtol=0)
+        HLCEnv(base, llc, HeadHeightScorer(), "x", HLCConfig(manifold_temperature=1.0)).step(action)
+        z = llc.seen[-1]  # a blend, pulled towards both axes the action leans on
+        torch.testing.assert_close(z.norm(dim=-1), torch.ones(N))
+        assert (z[:, 3] > z[:, 5]).all() and (z[:, 5] > z[:, 0]).all()
+
     def test_reward_is_text_similarity_plus_latent_prior(self, base):
         llc = CountingLLC()
         cfg = HLCConfig(w_text=2.0, w_latent=0.5, latent_candidates=D)
