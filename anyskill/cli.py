@@ -125,7 +125,7 @@ def _cmd_train_text(args) -> None:
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, "w_text": env.cfg_hlc.w_text, "w_latent": env.cfg_hlc.w_latent,
-               "manifold_temperature": env.cfg_hlc.manifold_temperature or 0.0}
+               "manifold_temperature": env.cfg_hlc.manifold_temperature}
     _write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None

@@ -13,6 +13,7 @@ source /tmp/anyskill-env.sh
 # MiniLM's files (docs/gpu.md), carried once: `cp -r .dev-minilm /tmp/minilm`
 for d in /tmp/minilm "$PWD/.dev-minilm"; do [ -f "$d/model.safetensors" ] && export ANYSKILL_MINILM_DIR=$d && break; done
 quiet() { grep -v "^Module \|took .* ms" ; }
+tails() { for f in "$1"/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done; }  # log ends, trimmed
 job=$1; shift
 RUN=${RUN:-/tmp/llc}; name=$(basename "$RUN")
 case $job in
@@ -44,7 +45,7 @@ text)
       > "/tmp/text/$i.baselines.log" 2>&1 &
   done
   wait
-  for f in /tmp/text/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done
+  tails /tmp/text
   tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' . ;;
 sweep)
   minutes=$1; text=$2; shift 2
@@ -60,7 +61,7 @@ sweep)
   done
   wait
   python -m anyskill.cli text-baselines "$text" --scorer offline --llc "$llc" --out /tmp/sweep/baselines.json > /tmp/sweep/baselines.log 2>&1
-  for f in /tmp/sweep/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done
+  tails /tmp/sweep
   tar czf "$OUT/sweep_runs.tgz" -C /tmp/sweep --exclude='model_*.pt' --exclude='*.log' . ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &

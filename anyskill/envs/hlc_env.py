@@ -47,10 +47,11 @@ class HLCConfig:
     drop_patience: int = 8
     drop_reset_prob: float = 0.8
     # > 0: the LLC gets normalize(softmax(z . L / t) @ L) over its latent set L instead of z, a soft
-    # nearest latent (ours; None: z itself, as the paper). The LLC was trained on encoder latents
-    # only; a policy's z sat as far from that set as a random direction (nearest cosine ~0.3) and
-    # made it fall, and exp(-4 ||z - z_hat||) is ~0.01 there, too flat to pull z back
-    manifold_temperature: float | None = None
+    # nearest latent, and the latent prior scores that latent (ours; 0: z itself, as the paper). The
+    # LLC was trained on encoder latents only; a policy's z sat as far from that set as a random
+    # direction (nearest cosine ~0.3) and made it fall, and exp(-4 ||z - z_hat||) is ~0.01 there,
+    # too flat to pull z back
+    manifold_temperature: float = 0.0
     seed: int = 0
 
 

@@ -78,9 +78,9 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     renderer = BatchRenderer(base.sim)
     scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)), clip_checkpoint=clip_checkpoint)
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
-    weights = {k: float(v) for k, v in (("w_text", w_text), ("w_latent", w_latent),
-                                        ("manifold_temperature", manifold_temperature)) if v is not None}
-    env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination, **weights),
+    settings = {k: float(v) for k, v in (("w_text", w_text), ("w_latent", w_latent),
+                                         ("manifold_temperature", manifold_temperature)) if v is not None}
+    env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination, **settings),
                  text_reward=make_text_reward(reward, **reward_kwargs))
     return env, renderer, scorer_name, llc_path
 
