@@ -408,7 +408,8 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("bench-text", help="one train-text run timed: steps/s and wall time to the similarity plateau, as JSON")
     p.add_argument("text", nargs="?", default="raise both arms")
     p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
-    p.add_argument("--scorer", default="offline", choices=("auto", "clip", "offline"))
+    p.add_argument("--scorer", default="offline", choices=("auto", "clip", "offline", "clip-untrained"),
+                   help="clip-untrained: ViT-B/32 with random weights, to time render + encode without weights")
     p.add_argument("--clip-checkpoint", default=None)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=300)

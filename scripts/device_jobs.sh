@@ -7,6 +7,10 @@
 #   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
 #   bash scripts/device_jobs.sh sweep MINUTES TEXT 'ARGS' ...   train-text runs of one instruction side by side,
 #                                                        one per quoted ARGS string, then its baselines -> $OUT
+#   bash scripts/device_jobs.sh main MINUTES TEXT [ARGS]   one train-text run alone on the GPU (what `make train-text`
+#                                                        runs, timed), then its baselines -> $OUT/main_run.tgz
+#   bash scripts/device_jobs.sh bench MINUTES            bench-render, then bench-text with ViT-B/32 (random weights)
+#                                                        in the loop, without and with the projection -> $OUT
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
 set -u
 source /tmp/anyskill-env.sh
@@ -63,6 +67,20 @@ sweep)
   python -m anyskill.cli text-baselines "$text" --scorer offline --llc "$llc" --out /tmp/sweep/baselines.json > /tmp/sweep/baselines.log 2>&1
   tails /tmp/sweep
   tar czf "$OUT/sweep_runs.tgz" -C /tmp/sweep --exclude='model_*.pt' --exclude='*.log' . ;;
+main)
+  minutes=$1; text=$2; shift 2
+  mkdir -p /tmp/main
+  start=$(date +%s)
+  python -m anyskill.cli train-text "$text" --max-minutes "$minutes" --run-dir /tmp/main/run "$@" > /tmp/main/train.log 2>&1
+  echo "{\"train_text_wall_s\": $(( $(date +%s) - start ))}" > /tmp/main/wall.json
+  python -m anyskill.cli text-baselines "$text" --scorer offline --out /tmp/main/baselines.json > /tmp/main/baselines.log 2>&1
+  tails /tmp/main
+  tar czf "$OUT/main_run.tgz" -C /tmp/main --exclude='model_*.pt' --exclude='*.log' . ;;
+bench)
+  minutes=$1; shift
+  python -m anyskill.cli bench-render --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5
+  python -m anyskill.cli bench-text --scorer clip-untrained --compare-projection --max-minutes "$minutes" \
+    --out "$OUT/bench_text_clip_untrained.json" 2>&1 | quiet | tail -5 ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &
   bash "$0" text "$@"
