@@ -206,6 +206,7 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
     screen-space culling; without shadows, culled), Newton's ``SensorCamera`` (one light,
     no shadows, colour only, with its BVH refit per frame), and render + CLIP image encoding (bf16 on GPU;
     weights are random: the speed does not depend on them) vs the encoder alone."""
+    import copy
     import math
 
     from .render import BatchRenderer, CameraConfig, ShadingConfig
@@ -219,7 +220,10 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
         from .rewards.clip_scorer import ClipScorer
 
         model = open_clip.create_model(clip_model, device=device)
-        encoder = ClipScorer(model, open_clip.get_tokenizer(clip_model), device=str(wp.device_to_torch(device)), name=f"{clip_model} (random weights)")
+        tdev, tok = str(wp.device_to_torch(device)), open_clip.get_tokenizer(clip_model)
+        encoder = ClipScorer(model, tok, device=tdev, name=f"{clip_model} (random weights)")
+        # the same weights cast to bfloat16 (the autocast encoder casts them on every call)
+        pure = ClipScorer(copy.deepcopy(model), tok, device=tdev, pure_bf16=True) if tdev.startswith("cuda") else None
     results = []
     for n in world_counts:
         sim = HumanoidSim(SimConfig(num_worlds=n, device=device))
@@ -255,6 +259,9 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
             row["encode_only_frames_per_s"] = round(n / _timed(lambda: encoder.encode_images(images), device, repeats, warmup))
             row["render_and_encode_frames_per_s"] = round(n / _timed(lambda: encoder.encode_images(r.render()), device, repeats, warmup))
             row["render_and_encode_over_encode"] = round(row["render_and_encode_frames_per_s"] / row["encode_only_frames_per_s"], 3)
+            if pure is not None:
+                row["pure_bf16_encode_only_frames_per_s"] = round(n / _timed(lambda: pure.encode_images(images), device, repeats, warmup))
+                row["pure_bf16_render_and_encode_frames_per_s"] = round(n / _timed(lambda: pure.encode_images(r.render()), device, repeats, warmup))
         print(json.dumps(row), flush=True)
         results.append(row)
     name = wp.get_device(device).name if device != "cpu" else "cpu"

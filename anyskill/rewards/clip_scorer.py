@@ -65,13 +65,18 @@ class ClipScorer:
     """Cosine-ready CLIP features of the env's rendered worlds (``agent_features``) and of texts."""
 
     def __init__(self, model, tokenizer, renderer=None, *, device: str | torch.device = "cpu", bf16: bool = True,
-                 name: str = f"open_clip {DEFAULT_MODEL} {DEFAULT_PRETRAINED}"):
+                 pure_bf16: bool = False, name: str = f"open_clip {DEFAULT_MODEL} {DEFAULT_PRETRAINED}"):
+        """``bf16`` (GPU only): encode under bfloat16 autocast (weights kept in float32); ``pure_bf16``
+        (any device) casts the weights themselves to bfloat16 (no per-call casts, LayerNorm in bfloat16 too)."""
         import open_clip
 
         self.model, self.tokenizer, self.renderer, self.name = model, tokenizer, renderer, name
         self.device = torch.device(device)
         self.model.to(self.device)
         self.bf16 = bf16 and self.device.type == "cuda"
+        self.pure_bf16 = bool(pure_bf16)
+        if self.pure_bf16:
+            self.model.to(torch.bfloat16)
         size = getattr(model.visual, "image_size", 224)
         self.image_size = tuple(size) if isinstance(size, (tuple, list)) else (size, size)
         mean = getattr(model.visual, "image_mean", None) or open_clip.OPENAI_DATASET_MEAN
@@ -90,8 +95,11 @@ class ClipScorer:
     @torch.no_grad()
     def encode_images(self, images: Tensor) -> Tensor:
         """(N, D) unit image features."""
+        x = self.preprocess(images)
+        if self.pure_bf16:
+            return F.normalize(self.model.encode_image(x.to(torch.bfloat16)).float(), dim=-1)
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-            feats = self.model.encode_image(self.preprocess(images))
+            feats = self.model.encode_image(x)
         return F.normalize(feats.float(), dim=-1)
 
     def agent_features(self, env) -> Tensor:
@@ -109,6 +117,6 @@ class ClipScorer:
         for t in texts:
             check_instruction(t, count, self.context_length, "CLIP")
         tokens = self.tokenizer(list(texts)).to(self.device)
-        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16 and not self.pure_bf16):
             feats = self.model.encode_text(tokens)
         return F.normalize(feats.float(), dim=-1)

@@ -75,3 +75,15 @@ class TestScorer:
             scorer.text_features([" "])
         with pytest.raises(ValueError, match="77"):
             scorer.text_features(["jump " * 90])
+
+    def test_pure_bf16_agrees_with_float32(self, tiny):
+        import copy
+
+        model, _ = tiny
+        tok = open_clip.get_tokenizer("ViT-B-32")
+        ref, pure = ClipScorer(model, tok), ClipScorer(copy.deepcopy(model), tok, pure_bf16=True)
+        assert next(pure.model.parameters()).dtype == torch.bfloat16 and next(model.parameters()).dtype == torch.float32
+        images = torch.rand(4, 32, 32, 3, generator=torch.Generator().manual_seed(0))
+        assert (ref.encode_images(images) * pure.encode_images(images)).sum(-1).min() > 0.99
+        texts = ["raise both arms", "jump"]
+        assert (ref.text_features(texts) * pure.text_features(texts)).sum(-1).min() > 0.99
