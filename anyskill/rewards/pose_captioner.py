@@ -265,6 +265,39 @@ def _sideways(q: PoseQuantities) -> Tensor:
     return _gt(q.vel[:, 1].abs(), 0.5, 0.08) * _lt(q.vel[:, 0].abs(), 0.4, 0.08)
 
 
+def _twist(q: PoseQuantities) -> Tensor:
+    """Yaw of the shoulder line from the hip line [rad], 0..pi/2 (the heading frame's y axis is the hip line)."""
+    sh = q.pos[:, B["left_upper_arm"], :2] - q.pos[:, B["right_upper_arm"], :2]
+    return torch.atan2(sh[:, 0].abs(), sh[:, 1].abs())
+
+
+def _hands_together_to_one_side(q: PoseQuantities) -> Tensor:
+    """Both hands close together and away from the body's midline: a grip on a club, bat or racket."""
+    gap = (q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1)
+    mid = 0.5 * (_y(q, "right_hand") + _y(q, "left_hand"))
+    return _lt(gap, 0.2, 0.03) * _gt(mid.abs(), 0.25, 0.04)
+
+
+def _on_hands_feet_up(q: PoseQuantities) -> Tensor:
+    feet = torch.maximum(_z(q, "right_foot"), _z(q, "left_foot"))
+    return _lt(_hands_min_z(q), 0.15, 0.03) * _gt(feet - q.pelvis_z, 0.1, 0.05)
+
+
+def _arm_drawn_back(q: PoseQuantities, side: str) -> Tensor:
+    behind = _gt(_x(q, f"{side}_upper_arm") - _x(q, f"{side}_hand"), 0.2, 0.04)
+    return behind * _gt(_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm"), 0.0, 0.05)
+
+
+def _elbow_at_shoulder(q: PoseQuantities, side: str) -> Tensor:
+    k = R if side == "right" else L
+    level = _lt((_z(q, f"{side}_lower_arm") - _z(q, f"{side}_upper_arm")).abs(), 0.08, 0.03)
+    return level * _lt(q.elbow[:, k], 100 * DEG, 8 * DEG)
+
+
+def _either(rule: Callable[[PoseQuantities, str], Tensor]) -> Callable[[PoseQuantities], Tensor]:
+    return lambda q: torch.maximum(rule(q, "right"), rule(q, "left"))
+
+
 def _default_phrases() -> list[Phrase]:
     """The shipped vocabulary: (texts, weight, rule[, direction]); thresholds in m, rad, m/s, rad/s."""
     both_up = lambda q: _hand_above_head(q, "right") * _hand_above_head(q, "left")  # noqa: E731
@@ -290,6 +323,12 @@ def _default_phrases() -> list[Phrase]:
                _fists_up),
         Phrase(("arms relaxed at the sides", "arms down by the sides"), 0.4, _arms_down),
         Phrase(("hands touching the floor", "hands on the ground"), 1.0, lambda q: _lt(_hands_min_z(q), 0.15, 0.03)),
+        Phrase(("reaching forward with both arms", "both arms extended straight in front"), 1.2,
+               lambda q: _arm_forward(q, "right") * _arm_forward(q, "left")),
+        Phrase(("holding both hands together off to one side", "gripping something with both hands beside the body"),
+               1.0, _hands_together_to_one_side),
+        Phrase(("an arm drawn back behind the body", "winding an arm back"), 0.8, _either(_arm_drawn_back)),
+        Phrase(("a bent elbow raised to shoulder height", "an elbow lifted sideways"), 0.8, _either(_elbow_at_shoulder)),
         # legs
         Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat),
         Phrase(("kneeling on the floor", "on one or both knees"), 1.2, _kneel),
@@ -328,15 +367,20 @@ def _default_phrases() -> list[Phrase]:
                direction="right"),
         Phrase(("standing up straight", "upright posture"), 0.4, lambda q: _upright(q) * _gt(q.pelvis_z, 0.78, 0.03)),
         Phrase(("in a push-up position", "body held straight and level on the hands"), 1.5, _plank),
+        Phrase(("twisting the shoulders away from the hips", "rotating the upper body"), 0.8,
+               lambda q: _gt(_twist(q), 35 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)),
         # whole body
         Phrase(("lying on the floor", "lying down flat on the ground"), 2.0, _lying),
         Phrase(("on hands and knees", "on all fours", "crawling position"), 1.5, _on_all_fours),
         Phrase(("upside down with the head below the hips", "inverted with the legs up"), 1.5,
                lambda q: _gt(q.pelvis_z - q.head_z, 0.2, 0.04)),
+        Phrase(("supporting the body on the hands with the feet in the air", "a handstand"), 1.5, _on_hands_feet_up),
         # locomotion (zero where no velocity was given)
         Phrase(("standing still", "staying in place"), 0.4, _still),
         Phrase(("walking forward", "stepping ahead"), 1.2, _walk_forward, direction="forward"),
         Phrase(("running fast", "sprinting"), 1.5, lambda q: _gt(_speed(q), 2.2, 0.15)),
+        Phrase(("jogging at an easy pace", "running slowly"), 1.2,
+               lambda q: _gt(_speed(q), 1.3, 0.12) * _lt(_speed(q), 2.6, 0.15)),
         Phrase(("moving backward", "walking backwards", "stepping back"), 1.2, lambda q: _lt(q.vel[:, 0], -0.45, 0.08),
                direction="backward"),
         Phrase(("moving sideways", "stepping to the side"), 1.0, _sideways),
@@ -344,6 +388,7 @@ def _default_phrases() -> list[Phrase]:
                direction="left"),
         Phrase(("turning to the right", "rotating to the right"), 0.7, lambda q: _lt(q.yaw_rate, -1.5, 0.25),
                direction="right"),
+        Phrase(("spinning around quickly", "rotating fast in place"), 1.0, lambda q: _gt(q.yaw_rate.abs(), 3.0, 0.4)),
         Phrase(("jumping upward", "taking off upward"), 1.0, lambda q: _gt(q.vel[:, 2], 0.9, 0.1)),
         Phrase(("moving low along the ground", "creeping forward low to the floor"), 1.0,
                lambda q: _gt(_speed(q), 0.3, 0.06) * _lt(q.pelvis_z, 0.55, 0.04)),

@@ -194,10 +194,68 @@ class TestScorerInterface:
         assert split_clauses("jump and kick in the air") == ["jump", "kick in the air"]
         assert split_clauses("squat") == ["squat"]
 
+    def test_handstand_and_grip_to_one_side(self):
+        hand = _arms_up()
+        hand[:, 2] = hand[:, 2].max() + 0.05 - hand[:, 2]  # upside down on the hands (0.05 m up), feet in the air
+        a = _active(PoseCaptioner(), hand[None])
+        assert a["supporting the body on the hands with the feet in the air"] > 0.9
+        assert _active(PoseCaptioner(), _standing()[None])["supporting the body on the hands with the feet in the air"] < 0.05
+        grip = _standing()
+        for side in ("right", "left"):  # both hands together at waist height, 0.4 m to the right
+            grip[BODY_NAMES.index(f"{side}_hand")] = torch.tensor([0.2, -0.45 if side == "right" else -0.4, 1.0])
+        a = _active(PoseCaptioner(), grip[None])
+        assert a["holding both hands together off to one side"] > 0.9
+        assert _active(PoseCaptioner(), _standing()[None])["holding both hands together off to one side"] < 0.05
+
+    def test_twist_is_the_shoulder_line_against_the_hips(self):
+        pos = _standing()
+        turned = pos.clone()
+        upper = [BODY_NAMES.index(n) for n in BODY_NAMES if "arm" in n or "hand" in n or n in ("torso", "head")]
+        turned[upper] = _yaw(pos[upper], math.radians(50))  # upper body turned 50 deg about the pelvis axis
+        name = "twisting the shoulders away from the hips"
+        assert _active(PoseCaptioner(), turned[None])[name] > 0.9 and _active(PoseCaptioner(), pos[None])[name] < 0.05
+        assert _active(PoseCaptioner(), _yaw(pos, 0.8)[None])[name] < 0.05  # a whole-body turn is no twist
+
     def test_one_leg_stance_names_both_legs(self):
         a = _active(PoseCaptioner(), _right_foot_up()[None])
         assert a["standing on the left leg"] > 0.9 and a["lifting the right foot off the floor"] > 0.9
         assert a["standing on the right leg"] < 0.05 and a["lifting the left foot off the floor"] < 0.05
+
+
+class TestActivities:
+    """The activity lexicon: its file is checked by name, and an activity's text asks for its posecodes."""
+
+    def test_shipped_lexicon_names_known_posecodes(self):
+        from anyskill.rewards.offline_scorer import load_activities
+
+        acts = load_activities(phrases=PoseCaptioner().phrases)
+        assert len(acts) >= 40 and all(a["texts"] and a["posecodes"] for a in acts)
+
+    def test_bad_lexicon_is_named(self, tmp_path):
+        import json
+
+        from anyskill.rewards.offline_scorer import load_activities
+
+        bad = tmp_path / "acts.json"
+        bad.write_text(json.dumps({"activities": [{"texts": ["juggling"], "posecodes": ["juggling three balls"]}]}))
+        with pytest.raises(ValueError, match=r"acts.json.*'juggling'.*unknown posecodes"):
+            load_activities(bad, PoseCaptioner().phrases)
+        bad.write_text(json.dumps({"activities": [{"texts": [], "posecodes": ["squatting down"]}]}))
+        with pytest.raises(ValueError, match="activity 0 needs"):
+            load_activities(bad)
+        bad.write_text("{")
+        with pytest.raises(ValueError, match="acts.json"):
+            load_activities(bad)
+
+    def test_an_activity_text_asks_for_its_posecodes(self):
+        acts = [{"texts": ["juggling"], "posecodes": ["raising both arms above the head", "standing still"]}]
+        emb = HashingEmbedder(dim=64)
+        sc, plain = OfflineScorer(embedder=emb, activities=acts), OfflineScorer(embedder=emb, activities=None)
+        f, g = sc.text_features(["juggling"])[0], plain.text_features(["juggling"])[0]
+        idx = [sc.captioner.phrases.index(c) for c in acts[0]["posecodes"]]
+        assert (f[idx] - g[idx]).min() > 0.2  # identical text: cosine 1, full weight on its posecodes
+        far = sc.text_features(["squat down"])[0] - plain.text_features(["squat down"])[0]
+        assert far.abs().max() < 1e-6  # unrelated text: below the threshold, unchanged
 
 
 @needs_minilm
@@ -237,6 +295,13 @@ class TestMiniLM:
         s = sc.similarity(sc.features_from_state(poses), sc.text_features(texts))
         assert s[1, 1] > s[1, 0] and s[0, 0] > s[0, 1]  # squat frame: "squat" above "raise both arms", and back
         assert s[2, 2] > s[2, 3]  # the side of the standing leg is read from the text
+
+    def test_activity_without_body_words_finds_its_pose(self):
+        sc = OfflineScorer(embedder=TestMiniLM._encoder())
+        top = [p for p, _ in sc.phrase_relevance("swing a golf club", top=4)]
+        assert "holding both hands together off to one side" in top
+        top = [p for p, _ in OfflineScorer(embedder=TestMiniLM._encoder(), activities=None).phrase_relevance("swing a golf club", top=4)]
+        assert "holding both hands together off to one side" not in top  # without the lexicon it is lost
 
     def test_compound_instruction_asks_for_both_parts(self):
         sc = OfflineScorer(embedder=TestMiniLM._encoder())
@@ -291,8 +356,8 @@ class TestDevSet:
         assert r["top1"] > 10 * chance
 
 
-# measured by scripts/eval_offline_scorer.py (posecode space, prior, relevance_z 0.5):
-# dev set top-1 0.479, top-3 0.771; held-out top-1 0.541, top-3 0.865 (bounds leave a few pairs of slack)
+# measured by scripts/eval_offline_scorer.py (posecode space, prior, relevance_z 0.5, activity lexicon):
+# dev set top-1 0.500, top-3 0.854; held-out top-1 0.514, top-3 0.838 (bounds leave a few pairs of slack)
 BOUNDS = {"devset": (0.42, 0.70), "heldout": (0.45, 0.78)}
 
 
