@@ -114,27 +114,56 @@ def _cmd_train_text(args) -> None:
                                       make_hlc_train_cfg, train_text)
     from .overrides import apply_overrides
 
+    original = args.text
+    if args.enhance:
+        from .rewards.text_enhancement import enhance_instructions
+
+        e = enhance_instructions([args.text])[0]
+        if not e.kept:
+            raise SystemExit(f"--enhance: {args.text!r} was filtered out ({e.reason}); train it without --enhance")
+        print(f"enhanced {args.text!r} -> {e.text!r} (pose score {e.score:.2f})")
+        args.text = e.text
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start,
         w_text=args.w_text, w_latent=args.w_latent, manifold_temperature=args.manifold_temperature)
-    run_dir = Path(args.run_dir or f"runs/text/{_slug(env.text)}")
+    run_dir = Path(args.run_dir or f"runs/text/{_slug(original)}")
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, "w_text": env.cfg_hlc.w_text, "w_latent": env.cfg_hlc.w_latent,
-               "manifold_temperature": env.cfg_hlc.manifold_temperature}
+               "manifold_temperature": env.cfg_hlc.manifold_temperature, "original_text": original}
     _write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
     runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
+                        projection_refit_every=args.projection_refit_every,
                         max_seconds=_seconds(args.max_minutes))
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+
+
+def _cmd_enhance_text(args) -> None:
+    from .rewards.text_enhancement import enhance_instructions
+
+    texts = list(args.texts)
+    if args.file:
+        path = Path(args.file)
+        if not path.is_file():
+            raise SystemExit(f"enhance-text: {path} does not exist")
+        texts += [line.strip() for line in path.read_text().splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    if not texts:
+        raise SystemExit("enhance-text: give instructions or --file")
+    results = enhance_instructions(texts)
+    for i, e in enumerate(results):
+        status = "kept" if e.kept else f"dropped: {e.reason}"
+        print(f"{i:3d}  {e.score:.2f}  {e.original!r} -> {e.text!r}  ({status})")
+    if args.out:
+        _write_json_atomic({"results": [e.as_dict() for e in results]}, args.out)
 
 
 def _add_start_arg(p) -> None:
@@ -367,6 +396,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")
     p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus"))
     p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")
+    p.add_argument("--enhance", action="store_true",
+                   help="reward the text's rewrite into pose phrases (see enhance-text) instead of the text itself")
     p.add_argument("--w-text", type=float, default=None, help="weight of the text-similarity reward (default 1.0)")
     p.add_argument("--w-latent", type=float, default=None, help="weight of the latent prior exp(-4||z - z_hat||) (default 0.1)")
     p.add_argument("--manifold-temperature", type=float, default=None,
@@ -375,6 +406,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
+    p.add_argument("--projection-refit-every", type=int, default=10,
+                   help="refit the projection every k iterations on the drift checks' real features (0: never)")
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 16 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")
@@ -383,6 +416,12 @@ def main(argv: list[str] | None = None) -> None:
                    help="override a key of the HLC's rsl-rl config, e.g. --set actor.distribution_cfg.init_std=0.1")
     p.add_argument("--device", default=None)
     p.set_defaults(func=_cmd_train_text)
+
+    p = sub.add_parser("enhance-text", help="filter, de-duplicate, score and rewrite instructions into short pose descriptions")
+    p.add_argument("texts", nargs="*", help="instructions (or --file)")
+    p.add_argument("--file", default=None, help="a text file, one instruction per line ('#' lines skipped)")
+    p.add_argument("--out", default=None, help="also write the results as JSON here")
+    p.set_defaults(func=_cmd_enhance_text)
 
     p = sub.add_parser("eval-text", help="re-score a train-text run (its newest checkpoint) into RUN/eval")
     p.add_argument("run", help="the run folder train-text wrote")

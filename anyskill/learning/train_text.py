@@ -129,7 +129,7 @@ class _TimeUp(Exception):
 
 
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
-               projection_warmup: int | None = None, projection_check_every: int = 10,
+               projection_warmup: int | None = None, projection_check_every: int = 10, projection_refit_every: int = 10,
                max_seconds: float | None = None):
     """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner,
     whose ``text_history`` lists (seconds, iteration, mean similarity) after every update.
@@ -140,7 +140,9 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     With ``projection_warmup`` = k, the first k iterations score with the real scorer while
     collecting (state, feature) pairs, a state-projection MLP is fitted on them
     (``projection.pt``, ``projection.json`` in ``run_dir``), and the remaining iterations score
-    with it, calling the real scorer every ``projection_check_every`` steps to log the drift.
+    with it, calling the real scorer every ``projection_check_every`` steps to log the drift; every
+    ``projection_refit_every`` iterations (0: never) the MLP is refitted on the warm-up pairs and the
+    real features of those checks, so it follows the states the policy moves to.
     The env's real scorer is put back at the end, so evaluation measures the same way.
     """
     import time
@@ -178,7 +180,8 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     runner.logger.log = log_then_check_time
     real_scorer = hlc_env.scorer
     try:
-        _learn_phases(runner, hlc_env, run_dir, iterations, projection_warmup, projection_check_every)
+        _learn_phases(runner, hlc_env, run_dir, iterations, projection_warmup, projection_check_every,
+                      projection_refit_every)
     except _TimeUp:
         it = runner.current_learning_iteration
         runner.save(str(run_dir / f"model_{it}.pt"))
@@ -193,8 +196,16 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     return runner
 
 
-def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every) -> None:
-    """Plain training, or a warm-up with the real scorer, the projection fit, and training on it."""
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every,
+                  projection_refit_every: int = 10) -> None:
+    """Plain training, or a warm-up with the real scorer, the projection fit, and training on it (refitted
+    every ``projection_refit_every`` iterations on the drift checks' real features; 0: never)."""
     if not projection_warmup:
         runner.learn(iterations, init_at_random_ep_len=True)
         return
@@ -202,16 +213,31 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
     real_scorer = hlc_env.scorer
     warm = min(projection_warmup, iterations)
-    hlc_env.scorer = CollectingScorer(real_scorer)
+    collector = CollectingScorer(real_scorer)
+    hlc_env.scorer = collector
     runner.learn(warm, init_at_random_ep_len=True)
-    model, stats = fit_state_projection(*hlc_env.scorer.pairs())
-    torch.save(model.state_dict(), run_dir / "projection.pt")
-    (run_dir / "projection.json").write_text(json.dumps(stats, indent=2) + "\n")
+    model, stats = fit_state_projection(*collector.pairs())
+    fits = [{"iteration": runner.current_learning_iteration, **stats}]
     print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
-    hlc_env.scorer = ProjectionScorer(model, real_scorer, check_every=projection_check_every)
-    if iterations > warm:
+    proj = ProjectionScorer(model, real_scorer, check_every=projection_check_every,
+                            collector=collector if projection_refit_every and projection_check_every else None)
+    hlc_env.scorer = proj
+
+    def save():
+        torch.save(proj.projection.state_dict(), run_dir / "projection.pt")
+        _write_text_atomic(run_dir / "projection.json", json.dumps({**fits[-1], "fits": fits}, indent=2) + "\n")
+
+    save()
+    done = warm
+    while done < iterations:
+        chunk = min(projection_refit_every or iterations, iterations - done)
         runner.current_learning_iteration += 1
-        runner.learn(iterations - warm)
+        runner.learn(chunk)
+        done += chunk
+        if proj.collector is not None and done < iterations:  # refit on the warm-up and every drift check so far
+            proj.projection, stats = fit_state_projection(*collector.pairs(), init=proj.projection, epochs=5)
+            fits.append({"iteration": runner.current_learning_iteration, **stats})
+            save()
 
 
 @torch.no_grad()

@@ -5,7 +5,10 @@ Rendering and encoding every world every step is the cost of the text reward. As
 (``CollectingScorer``), an MLP state -> feature is fitted with MSE on unit features
 (``fit_state_projection``), and training goes on with ``ProjectionScorer``, which calls the
 real scorer only every ``check_every`` steps to measure the drift (mean cosine between the
-projected and the real features; logged as ``drift_cosine``).
+projected and the real features; logged as ``drift_cosine``). The policy soon visits states the
+warm-up never saw, where the MLP is wrong and the policy learns to exploit it, so the real
+features of those checks also go into the collector, and training refits the MLP on them every
+few iterations (DAgger-style aggregation; ``train_text``'s ``projection_refit_every``).
 """
 
 from __future__ import annotations
@@ -46,7 +49,12 @@ class CollectingScorer:
 
     def agent_features(self, env) -> Tensor:
         feats = self.scorer.agent_features(env)
-        obs = env.obs_t.detach()
+        self.add(env.obs_t, feats)
+        return feats
+
+    def add(self, obs: Tensor, feats: Tensor) -> None:
+        """Keep (observation, unit feature) pairs, overwriting the oldest when full."""
+        obs = obs.detach()
         if self.obs is None:
             self.obs = torch.zeros(self.capacity, obs.shape[1], device=obs.device)
             self.features = torch.zeros(self.capacity, feats.shape[1], device=obs.device)
@@ -54,7 +62,6 @@ class CollectingScorer:
         self.obs[idx] = obs
         self.features[idx] = F.normalize(feats.detach().float(), dim=-1)
         self.count += obs.shape[0]
-        return feats
 
     def pairs(self) -> tuple[Tensor, Tensor]:
         """(obs (M, num_obs), features (M, dim)) gathered so far."""
@@ -63,17 +70,24 @@ class CollectingScorer:
 
 
 def fit_state_projection(obs: Tensor, features: Tensor, *, epochs: int = 30, batch_size: int = 4096, lr: float = 1e-3,
-                         hidden_dims=(512, 512), val_fraction: float = 0.1, seed: int = 0) -> tuple[StateProjection, dict]:
-    """Fit a ``StateProjection`` by MSE on unit features; returns it and {train_mse, val_mse, val_cosine}."""
+                         hidden_dims=(512, 512), val_fraction: float = 0.1, seed: int = 0,
+                         init: StateProjection | None = None) -> tuple[StateProjection, dict]:  # fmt: skip
+    """Fit a ``StateProjection`` by MSE on unit features; returns it and {train_mse, val_mse, val_cosine}.
+    ``init``: continue from a copy of this model (its observation statistics kept) instead of a fresh one."""
     if obs.shape[0] < 2:
         raise ValueError("fit_state_projection needs at least 2 (state, feature) pairs")
     gen = torch.Generator(device="cpu").manual_seed(seed)
     perm = torch.randperm(obs.shape[0], generator=gen).to(obs.device)
     n_val = max(1, int(val_fraction * obs.shape[0]))
     val, train = perm[:n_val], perm[n_val:]
-    model = StateProjection(obs.shape[1], features.shape[1], hidden_dims).to(obs.device)
-    model.mean.copy_(obs[train].mean(0))
-    model.std.copy_(obs[train].std(0).clamp_min(1e-3))
+    if init is not None:
+        import copy
+
+        model = copy.deepcopy(init).train()
+    else:
+        model = StateProjection(obs.shape[1], features.shape[1], hidden_dims).to(obs.device)
+        model.mean.copy_(obs[train].mean(0))
+        model.std.copy_(obs[train].std(0).clamp_min(1e-3))
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     train_mse = float("nan")
     for _ in range(epochs):
@@ -93,10 +107,11 @@ def fit_state_projection(obs: Tensor, features: Tensor, *, epochs: int = 30, bat
 
 
 class ProjectionScorer:
-    """Agent features from the projection MLP; the real scorer runs every ``check_every`` calls (0: never) for drift."""
+    """Agent features from the projection MLP; the real scorer runs every ``check_every`` calls (0: never) for
+    drift, and its features go to ``collector`` (a ``CollectingScorer``, optional) for refits."""
 
-    def __init__(self, projection: StateProjection, real_scorer, *, check_every: int = 0):
-        self.projection, self.real, self.check_every = projection, real_scorer, check_every
+    def __init__(self, projection: StateProjection, real_scorer, *, check_every: int = 0, collector=None):
+        self.projection, self.real, self.check_every, self.collector = projection, real_scorer, check_every, collector
         self.calls = 0
         self.drift_cosine: float | None = None
 
@@ -110,4 +125,6 @@ class ProjectionScorer:
         if self.check_every and self.calls % self.check_every == 0:
             real = F.normalize(self.real.agent_features(env).float(), dim=-1)
             self.drift_cosine = float((feats * real).sum(-1).mean())
+            if self.collector is not None:
+                self.collector.add(env.obs_t, real)
         return feats

@@ -60,3 +60,24 @@ class TestStateProjection:
     def test_too_few_pairs_is_refused(self):
         with pytest.raises(ValueError, match="at least 2"):
             fit_state_projection(torch.zeros(1, 6), torch.zeros(1, 4))
+
+    def test_drift_checks_feed_a_refit_that_follows_the_policys_states(self):
+        """Fitted on one region of states, the MLP is wrong in another; the checks' real features
+        go to the collector and a refit from the old model closes most of the gap."""
+        torch.manual_seed(0)
+        real = LinearScorer()
+        warm = torch.randn(2000, 6) * 0.3 + torch.tensor([2.0, 0, 0, 0, 0, 0])  # the warm-up's states
+        col = CollectingScorer(real, capacity=10_000)
+        col.add(warm, real.agent_features(SimpleNamespace(obs_t=warm)))
+        model, _ = fit_state_projection(*col.pairs(), epochs=30, batch_size=256, hidden_dims=(64, 64))
+        scorer = ProjectionScorer(model, real, check_every=1, collector=col)
+        moved = [SimpleNamespace(obs_t=torch.randn(256, 6) * 0.3 + torch.tensor([-2.0, 1.0, 0, 0, 0, 0])) for _ in range(8)]
+        for env in moved:
+            scorer.agent_features(env)
+        before = scorer.drift_cosine
+        assert col.count == 2000 + 8 * 256  # every checked state was kept
+        refit, _ = fit_state_projection(*col.pairs(), init=model, epochs=30, batch_size=256)
+        scorer.projection = refit
+        scorer.agent_features(moved[0])
+        assert before < 0.9 and scorer.drift_cosine > before + 0.05 and scorer.drift_cosine > 0.9
+        assert torch.equal(refit.mean, model.mean)  # a refit keeps the first fit's observation statistics
