@@ -3,11 +3,12 @@ PY ?= python3
 STAMP := .install.stamp
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install assets test bench-sim bench-llc bench-render bench-text eval-llc eval-text render-motion view-motion train-llc train-text help
+.PHONY: install assets test bench-sim bench-llc bench-render bench-text eval-llc eval-text enhance-text render-motion view-motion train-llc train-text help
 
 help:
 	@echo "make install | assets | test | bench-sim | bench-llc | view-motion CLIP=name [SIM=1] [OUT=file.gif] | render-motion CLIP=name"
 	@echo "     train-llc [LLC_ARGS=--resume] | eval-llc CKPT=... | train-text TEXT=... | eval-text RUN=... | bench-text | bench-render"
+	@echo "     enhance-text [TEXTS=file]"
 
 $(STAMP): setup.py
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
@@ -75,6 +76,11 @@ TEXT_ARGS ?=
 train-text: $(STAMP)
 	@test -n "$(TEXT)" || { echo 'make train-text TEXT="raise both arms"'; exit 2; }
 	$(PY) -m anyskill.cli train-text "$(TEXT)" $(TEXT_ARGS)
+
+# Filter, de-duplicate, score and rewrite instructions (one per line) into pose phrases.
+TEXTS ?= $(or $(ANYSKILL_DATA),../shared/data)/texts/paper_instructions.txt
+enhance-text: $(STAMP)
+	$(PY) -m anyskill.cli enhance-text --file "$(TEXTS)"
 
 # Re-score a train-text run: make eval-text RUN=runs/text/raise_both_arms
 RUN ?=
