@@ -535,7 +535,13 @@ def main(argv: list[str] | None = None) -> None:
         args.out = f"runs/motions/{Path(args.clip).stem}{'_sim' if args.sim else ''}.gif"
     try:
         args.func(args)
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError) as exc:  # bad input, missing data or weights: one line, no traceback
+        print(f"anyskill {args.command}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except RuntimeError as exc:
+        clip = sys.modules.get("anyskill.rewards.clip_scorer")  # loaded if CLIP was asked for
+        if clip is None or not isinstance(exc, clip.ClipUnavailable):
+            raise
         print(f"anyskill {args.command}: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
 

@@ -48,3 +48,14 @@ def test_minilm_rewrites_the_papers_examples():
     assert "holding both hands together off to one side" in res[1].text
     assert res[2].kept and res[2].text == "raise both arms"  # a pose instruction stays as written
     assert res[3].duplicate_of == 2 and not res[4].kept
+
+
+def test_cli_says_in_one_line_when_minilm_is_missing(monkeypatch, tmp_path, capsys):
+    from anyskill.cli import main
+
+    monkeypatch.setenv("ANYSKILL_MINILM_DIR", str(tmp_path))  # an empty folder: no weights
+    with pytest.raises(SystemExit) as err:
+        main(["enhance-text", "jump high"])
+    assert err.value.code == 2 and "ANYSKILL_MINILM_DIR" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="does not exist"):
+        main(["enhance-text", "--file", str(tmp_path / "none.txt")])
