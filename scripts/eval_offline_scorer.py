@@ -92,8 +92,7 @@ def matched_activity(scorer: OfflineScorer, text: str) -> str | None:
 
     if not scorer.activities:
         return None
-    cos = scorer.text_embeddings(split_clauses(text)) @ scorer.activity_embeddings.T
-    best, k = cos.max(dim=1)
+    best, k = scorer.best_activity(scorer.text_embeddings(split_clauses(text)))
     i = int(best.argmax())
     return scorer.activities[int(k[i])]["texts"][0] if float(best[i]) > scorer.activity_threshold else None
 
@@ -110,10 +109,10 @@ def main() -> None:
     t0 = time.perf_counter()
     scorer = OfflineScorer(space=args.space, **({"activities": None} if args.no_activities else {}))
     load_s = time.perf_counter() - t0
-    plain = OfflineScorer(space=args.space, embedder=scorer.embedder, activities=None)
+    plain = scorer if args.no_activities else OfflineScorer(space=args.space, embedder=scorer.embedder, activities=None)
     if not args.no_prior:
         al = lib.all_frames()
-        for sc in (scorer, plain):
+        for sc in (scorer,) if plain is scorer else (scorer, plain):
             sc.fit_prior(al.body_pos, al.root_lin_vel, al.root_ang_vel)
     devset = load_devset()
     heldout = load_devset(HELDOUT_PATH)

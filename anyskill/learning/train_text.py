@@ -196,10 +196,10 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     return runner
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
+def _write_json_atomic(data: dict, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
 
 
 def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every,
@@ -225,7 +225,7 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
     def save():
         torch.save(proj.projection.state_dict(), run_dir / "projection.pt")
-        _write_text_atomic(run_dir / "projection.json", json.dumps({**fits[-1], "fits": fits}, indent=2) + "\n")
+        _write_json_atomic({**fits[-1], "fits": fits}, run_dir / "projection.json")
 
     save()
     done = warm
@@ -366,9 +366,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         cut = run_text_episode(env, lambda obs, step: policy(obs), similarity_termination=True)
         scores["similarity_score_drop_rule"] = round(float(cut["score"].mean()), 3)
         scores["mean_episode_length_hlc_steps_drop_rule"] = float(cut["lengths"].float().mean())
-    tmp = out_dir / "scores.json.tmp"
-    tmp.write_text(json.dumps(scores, indent=2) + "\n")
-    os.replace(tmp, out_dir / "scores.json")
+    _write_json_atomic(scores, out_dir / "scores.json")
     tmp = out_dir / "states.tmp.npz"
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),
                         similarity=sim.cpu().numpy(), episode_length_hlc_steps=lengths.cpu().numpy(),

@@ -270,14 +270,19 @@ def load_activities(path: str | Path = ACTIVITIES_PATH, phrases: Sequence[str] |
         entries = json.loads(path.read_text())["activities"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: cannot read an 'activities' list ({exc})") from None
+    _check_activities(entries, phrases, str(path))
+    return entries
+
+
+def _check_activities(entries: Sequence[dict], phrases: Sequence[str] | None, source: str) -> None:
+    """Each entry has non-empty 'texts' and 'posecodes' string lists, and (given ``phrases``) only known posecodes."""
     known = set(phrases) if phrases is not None else None
     for i, a in enumerate(entries):
         texts, codes = a.get("texts"), a.get("posecodes") if isinstance(a, dict) else (None, None)
         if not texts or not codes or not all(isinstance(t, str) and t.strip() for t in list(texts) + list(codes)):
-            raise ValueError(f"{path}: activity {i} needs non-empty 'texts' and 'posecodes' lists of strings")
+            raise ValueError(f"{source}: activity {i} needs non-empty 'texts' and 'posecodes' lists of strings")
         if known is not None and (bad := [c for c in codes if c not in known]):
-            raise ValueError(f"{path}: activity {i} ({texts[0]!r}) names unknown posecodes {bad}")
-    return entries
+            raise ValueError(f"{source}: activity {i} ({texts[0]!r}) names unknown posecodes {bad}")
 
 
 class OfflineScorer:
@@ -332,6 +337,8 @@ class OfflineScorer:
         self.activity_threshold, self.activity_weight = float(activity_threshold), float(activity_weight)
         if isinstance(activities, (str, Path)):
             activities = load_activities(activities, self.captioner.phrases)
+        else:
+            _check_activities(activities or [], self.captioner.phrases, "activities")
         self.activities = list(activities or [])
         self._init_activities()
         if prior is not None:
@@ -344,9 +351,6 @@ class OfflineScorer:
         self.activity_embeddings = torch.zeros(len(self.activities), width, device=self.device)
         self.activity_posecodes = torch.zeros(len(self.activities), len(names), device=self.device)
         for i, a in enumerate(self.activities):
-            missing = [c for c in a["posecodes"] if c not in names]
-            if missing:
-                raise ValueError(f"activity {a['texts'][0]!r} names unknown posecodes {missing}")
             emb = self.embedder.encode(list(a["texts"])).float().mean(0)
             self.activity_embeddings[i] = torch.nn.functional.normalize(emb, dim=-1).to(self.device)
             self.activity_posecodes[i, [names.index(c) for c in a["posecodes"]]] = 1.0
@@ -443,9 +447,14 @@ class OfflineScorer:
         rel = torch.nn.functional.normalize(torch.relu(z - self.relevance_z), dim=-1, eps=1e-8)
         if not self.activities:
             return rel
-        best, k = (emb @ self.activity_embeddings.T).max(dim=1)
+        best, k = self.best_activity(emb)
         gate = torch.relu(best - self.activity_threshold) / (1.0 - self.activity_threshold)
         return rel + self.activity_weight * gate[:, None] * self.activity_posecodes[k]
+
+    def best_activity(self, emb: Tensor) -> tuple[Tensor, Tensor]:
+        """Text embeddings (C, E) -> (cosine (C,), index (C,)) of each one's closest lexicon activity
+        (a lexicon is needed: check ``activities`` first)."""
+        return (emb @ self.activity_embeddings.T).max(dim=1)
 
     def phrase_relevance(self, text: str, top: int = 5) -> list[tuple[str, float]]:
         """The posecodes a text is matched to (posecode space), best first: [(canonical phrase, weight)]."""

@@ -205,9 +205,12 @@ def _hand_above_shoulder(q: PoseQuantities) -> Tensor:
     return torch.maximum(up("right"), up("left")) * _gt(q.pelvis_z, 0.5, 0.05)
 
 
+def _hand_gap(q: PoseQuantities) -> Tensor:
+    return (q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1)
+
+
 def _hands_together(q: PoseQuantities) -> Tensor:
-    gap = (q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1)
-    return _lt(gap, 0.18, 0.03) * _gt(_hands_min_z(q) - q.pelvis_z, 0.0, 0.05)
+    return _lt(_hand_gap(q), 0.18, 0.03) * _gt(_hands_min_z(q) - q.pelvis_z, 0.0, 0.05)
 
 
 def _fists_up(q: PoseQuantities) -> Tensor:
@@ -273,9 +276,8 @@ def _twist(q: PoseQuantities) -> Tensor:
 
 def _hands_together_to_one_side(q: PoseQuantities) -> Tensor:
     """Both hands close together and away from the body's midline: a grip on a club, bat or racket."""
-    gap = (q.pos[:, B["right_hand"]] - q.pos[:, B["left_hand"]]).norm(dim=-1)
     mid = 0.5 * (_y(q, "right_hand") + _y(q, "left_hand"))
-    return _lt(gap, 0.2, 0.03) * _gt(mid.abs(), 0.25, 0.04)
+    return _lt(_hand_gap(q), 0.2, 0.03) * _gt(mid.abs(), 0.25, 0.04)
 
 
 def _on_hands_feet_up(q: PoseQuantities) -> Tensor:

@@ -44,7 +44,7 @@ def _clause_rewrite(scorer: OfflineScorer, clause: str, emb: torch.Tensor, whole
                     pose_threshold: float, max_phrases: int) -> tuple[str, float]:  # fmt: skip
     """(rewrite of one clause, its best cosine to a posecode or an activity)."""
     pose_cos = float((emb @ scorer.phrase_embeddings.T).max())
-    act_cos, k = (float(v) for v in (emb @ scorer.activity_embeddings.T).max(0)) if scorer.activities else (-1.0, 0)
+    act_cos, k = (float(v) for v in scorer.best_activity(emb[None])) if scorer.activities else (-1.0, 0)
     if act_cos >= scorer.activity_threshold and act_cos >= pose_cos:
         dirs = named_directions(clause) or whole_dirs
         names, out = scorer.captioner.phrases, []
