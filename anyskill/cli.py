@@ -142,7 +142,7 @@ def _cmd_train_text(args) -> None:
                         projection_check_every=args.projection_check_every,
                         projection_refit_every=args.projection_refit_every,
                         max_seconds=_seconds(args.max_minutes))
-    scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer)
+    scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
 
@@ -199,7 +199,7 @@ def _cmd_eval_text(args) -> None:
     if ckpt is None:
         raise FileNotFoundError(f"no model_*.pt in {run_dir}")
     env, renderer, scorer_name, _ = build_text_env(
-        cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
+        args.text or cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
         start=cfg.get("start", "rest"),  # runs from before the option started at rest
         w_text=cfg.get("w_text"), w_latent=cfg.get("w_latent"),
@@ -427,6 +427,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("run", help="the run folder train-text wrote")
     p.add_argument("--checkpoint", default=None, help="a model_*.pt (default: the newest in RUN)")
     p.add_argument("--scorer", default=None, choices=("auto", "clip", "offline"), help="default: the run's")
+    p.add_argument("--text", default=None, help="score against this instruction instead of the one the run was trained on")
     p.add_argument("--clip-checkpoint", default=None)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--device", default=None)

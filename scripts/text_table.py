@@ -1,7 +1,8 @@
 """Collect runs/text_table/<i>/{scores,baselines}.json into a markdown table and JSON (stdout and <root>/table.json).
 
 Scores are over full-length evaluation episodes (only a fall ends one early): the mean over the
-steps alive, and in brackets the sum over the full length with the steps after a fall as 0."""
+steps alive, and in brackets the sum over the full length with the steps after a fall as 0. A run
+trained on a rewrite of its instruction (``train-text --enhance``) is scored against the instruction."""
 
 from __future__ import annotations
 
@@ -18,7 +19,10 @@ def main(root: str = "runs/text_table") -> None:
             print(f"skipping {d}: scores.json or baselines.json missing", file=sys.stderr)
             continue
         s, b = json.loads(scores.read_text()), json.loads(base.read_text())
-        rows.append({"text": s["text"], "trained": s["similarity_score"], "random_latent": b["random_latent_score"],
+        trained_on = s["text"]
+        if "original_text" in s:  # trained on a rewrite (--enhance): the score against the user's words
+            s = {**s, **s["original_text"]}
+        rows.append({"text": s["text"], "trained_on": trained_on, "trained": s["similarity_score"], "random_latent": b["random_latent_score"],
                      "best_clip_latent": b["best_clip_latent_score"], "best_clip": b["best_clip"],
                      "best_clip_latent_all_starts": b.get("best_clip_latent_score_all_starts"),
                      "trained_falls_as_zero": s.get("similarity_score_falls_as_zero"),

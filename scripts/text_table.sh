@@ -2,13 +2,14 @@
 # The README's instruction table: train-text on the first N paper instructions (offline scorer),
 # then the two baselines with the same measure, into runs/text_table/<i>/.
 #   bash scripts/text_table.sh [N=5] [PARALLEL=2] -- extra train-text args (e.g. --device cpu --num-envs 16 --max-minutes 4)
+# TEXTS=file takes the instructions from that file (one a line, # comments) instead of the paper's first N.
 # ROOT=folder writes elsewhere; a <i>/baselines.json already there is kept (the baselines depend only on the
 # instruction, the LLC, the starts and the number of worlds, not on the HLC's settings).
 set -eu
 n=${1:-5}; par=${2:-2}; shift $(( $# >= 2 ? 2 : $# )); [ "${1:-}" = "--" ] && shift
 root=${ROOT:-runs/text_table}
 mkdir -p $root
-mapfile -t texts < <(grep -v '^#' "${ANYSKILL_DATA:-../shared/data}/texts/paper_instructions.txt" | head -"$n")
+mapfile -t texts < <(grep -v '^#' "${TEXTS:-${ANYSKILL_DATA:-../shared/data}/texts/paper_instructions.txt}" | head -"$n")
 run_one() {
   local i=$1 t=$2; shift 2
   OMP_NUM_THREADS=1 python -m anyskill.cli train-text "$t" --scorer offline --run-dir "$root/$i" "$@" > "$root/$i.log" 2>&1

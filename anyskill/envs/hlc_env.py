@@ -67,10 +67,6 @@ class HLCEnv(VecEnv):
         self.cfg = env.cfg
         if hasattr(llc, "check_env"):
             llc.check_env(env)
-        if not text or not text.strip():
-            raise ValueError("the instruction text is empty")
-        self.text = text
-        self.text_features = F.normalize(scorer.text_features([text]).to(env.device).float(), dim=-1)  # (1, D)
         self.num_envs = env.num_envs
         self.num_actions = llc.latent_dim
         self.device = env.device
@@ -78,10 +74,18 @@ class HLCEnv(VecEnv):
         self._episode_length = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(self.cfg_hlc.seed)
         self.llc_latents = llc.latents.to(self.device)
-        self.similarity = self._similarity()[1]
+        self.set_text(text)
         self.drop_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.recorder: list[torch.Tensor] | None = None  # set to a list to record body poses every LLC step
         self._body_index = torch.as_tensor(env.sim.body_index_np, dtype=torch.long, device=self.device)
+
+    def set_text(self, text: str) -> None:
+        """Reward (and score) ``text`` from now on: its features are computed once, here."""
+        if not text or not text.strip():
+            raise ValueError("the instruction text is empty")
+        self.text = text
+        self.text_features = F.normalize(self.scorer.text_features([text]).to(self.device).float(), dim=-1)  # (1, D)
+        self.similarity = self._similarity()[1]
 
     def body_poses(self) -> torch.Tensor:
         """(N, bodies, 7) canonical body origins and rotations (xyzw) of every world, world frame."""

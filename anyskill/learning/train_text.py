@@ -337,9 +337,12 @@ def text_baselines(env) -> dict:
 
 
 @torch.no_grad()
-def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, renderer=None, fps: float = 30.0) -> dict:
+def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, renderer=None, fps: float = 30.0,
+                         original_text: str | None = None) -> dict:  # fmt: skip
     """One deterministic full-length episode in every world (see :func:`run_text_episode`); writes
-    scores.json, states.npz, best_episode.gif, curves.png."""
+    scores.json, states.npz, best_episode.gif, curves.png. ``original_text`` (the user's words, for a
+    policy trained on their rewrite) scores the same episodes against that text too, under
+    ``scores["original_text"]``: the number to compare with a policy trained on the words themselves."""
     import imageio
 
     from ..plots import plot_scalars
@@ -366,6 +369,17 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         cut = run_text_episode(env, lambda obs, step: policy(obs), similarity_termination=True)
         scores["similarity_score_drop_rule"] = round(float(cut["score"].mean()), 3)
         scores["mean_episode_length_hlc_steps_drop_rule"] = float(cut["lengths"].float().mean())
+    if original_text is not None and original_text != env.text:
+        trained_on = env.text
+        env.set_text(original_text)
+        try:  # the policy and the starts are deterministic: the same episodes, scored against the other text
+            other = run_text_episode(env, lambda obs, step: policy(obs))
+        finally:
+            env.set_text(trained_on)
+        scores["original_text"] = {"text": original_text,
+                                   "similarity_score": round(float(other["score"].mean()), 3),
+                                   "similarity_score_falls_as_zero": round(float(other["score_falls_as_zero"].mean()), 3),
+                                   "fall_rate": float(other["fell"].float().mean())}
     _write_json_atomic(scores, out_dir / "scores.json")
     tmp = out_dir / "states.tmp.npz"
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),

@@ -15,8 +15,8 @@ __all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions"]
 OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
 _DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
                     "backward": {"backward", "backwards", "back"}}  # fmt: skip
-_HARD = re.compile(r"[,;:.!?]|\b(?:while|then|with|whilst)\b")  # always a clause boundary
-_AND = re.compile(r"\b(?:and|or)\b")
+_PUNCT = re.compile(r"[,;:.!?]")  # always a clause boundary
+_LINK = re.compile(r"\b(and|or|while|then|with|whilst)\b")  # a boundary unless a single word follows
 
 
 def check_instruction(text: str, count_tokens=None, context: int | None = None, model: str = "the text encoder") -> None:
@@ -35,15 +35,17 @@ def _words(text: str) -> list[str]:
 
 
 def split_clauses(text: str) -> list[str]:
-    """Clauses of an instruction: split at punctuation, "with", "while", "then", and at "and" / "or"
-    unless what follows is a single word ("hands and knees", "up and down" stay whole)."""
+    """Clauses of an instruction: split at punctuation, at "with", "while", "then" and at "and" / "or",
+    except where what follows the word is a single word, which stays with the clause before it
+    ("hands and knees", "up and down", "a tennis smash with arm")."""
     out = []
-    for part in _HARD.split(text):
-        pieces = [p.strip() for p in _AND.split(part)]
+    for part in _PUNCT.split(text):
+        pieces = _LINK.split(part)  # [clause, link word, clause, ...]
         merged: list[str] = []
-        for p in pieces:
+        for i in range(0, len(pieces), 2):
+            p = pieces[i].strip()
             if merged and len(_words(p)) < 2:
-                merged[-1] = f"{merged[-1]} and {p}".strip()
+                merged[-1] = f"{merged[-1]} {pieces[i - 1]} {p}".strip()
             else:
                 merged.append(p)
         out += [m for m in merged if _words(m)]

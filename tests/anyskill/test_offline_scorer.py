@@ -193,6 +193,8 @@ class TestScorerInterface:
         assert split_clauses("move forward on hands and knees") == ["move forward on hands and knees"]
         assert split_clauses("jump and kick in the air") == ["jump", "kick in the air"]
         assert split_clauses("squat") == ["squat"]
+        assert split_clauses("hit a tennis smash with arm") == ["hit a tennis smash with arm"]  # no bare "arm" clause
+        assert split_clauses("walk forward then turn around") == ["walk forward", "turn around"]
 
     def test_handstand_and_grip_to_one_side(self):
         hand = _arms_up()

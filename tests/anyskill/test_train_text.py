@@ -50,6 +50,27 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
         assert (tmp_path / "out" / name).stat().st_size > 0
 
 
+class TwoTextScorer(HeadHeightScorer):
+    """"crouch" reads the head-height feature with the opposite sign: its cosine is minus "stand tall"'s."""
+
+    def text_features(self, texts):
+        return torch.tensor([[-1.0 if t == "crouch" else 1.0, 0.0] for t in texts])
+
+
+def test_a_policy_trained_on_a_rewrite_is_also_scored_against_the_original_words(tmp_path):
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=3, device="cpu"), reset_mode="default", episode_length=20))
+    env = HLCEnv(base, CountingLLC(), TwoTextScorer(), "stand tall")
+    runner = train_text(env, _tiny_cfg(4, save_interval=1, hidden=16), tmp_path / "run", iterations=1, progress=False)
+    scores = evaluate_text_policy(runner, tmp_path / "out", scorer_name="stand-in", original_text="crouch")
+    other = scores["original_text"]
+    assert other["text"] == "crouch" and env.text == "stand tall"  # the env is given its own text back
+    assert scores["similarity_score"] > 0
+    assert abs(other["similarity_score"] + scores["similarity_score"]) < 1e-3  # the same episodes, the other text
+    assert other["fall_rate"] == scores["fall_rate"]
+    assert "original_text" not in evaluate_text_policy(runner, tmp_path / "same", scorer_name="stand-in",
+                                                       original_text="stand tall")  # fmt: skip
+
+
 def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
     env = _stand_in_env(2)
     cfg = _tiny_cfg(2, save_interval=100, hidden=8)
@@ -148,6 +169,8 @@ class TestCommand:
         main(["eval-text", str(out), "--device", "cpu", "--num-envs", "2"])
         again = json.loads((out / "eval" / "scores.json").read_text())
         assert again["text"] == "raise both arms" and (out / "eval" / "best_episode.gif").is_file()
+        main(["eval-text", str(out), "--device", "cpu", "--num-envs", "2", "--text", "sit down", "--out", str(out / "sit")])
+        assert json.loads((out / "sit" / "scores.json").read_text())["text"] == "sit down"
 
 
 class DroppingScorer(HeadHeightScorer):
