@@ -109,6 +109,9 @@ def _slug(text: str) -> str:
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
 
 
+_HLC_ARGS = ("w_text", "w_latent", "alive_bonus", "manifold_temperature")  # train-text options that set HLCConfig fields
+
+
 def _cmd_train_text(args) -> None:
     from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
                                       make_hlc_train_cfg, train_text)
@@ -126,15 +129,15 @@ def _cmd_train_text(args) -> None:
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start,
-        w_text=args.w_text, w_latent=args.w_latent, manifold_temperature=args.manifold_temperature)
+        hlc={k: getattr(args, k) for k in _HLC_ARGS})
     run_dir = Path(args.run_dir or f"runs/text/{_slug(original)}")
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
-               "overrides": overrides, "start": args.start, "w_text": env.cfg_hlc.w_text, "w_latent": env.cfg_hlc.w_latent,
-               "manifold_temperature": env.cfg_hlc.manifold_temperature, "original_text": original}
+               "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
+               "original_text": original}
     _write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
@@ -202,8 +205,8 @@ def _cmd_eval_text(args) -> None:
         args.text or cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
         start=cfg.get("start", "rest"),  # runs from before the option started at rest
-        w_text=cfg.get("w_text"), w_latent=cfg.get("w_latent"),
-        manifold_temperature=cfg.get("manifold_temperature", 0.0))  # runs from before the option: off
+        hlc={"manifold_temperature": 0.0, "alive_bonus": 0.0,  # runs from before these options: off
+             **{k: cfg[k] for k in _HLC_ARGS if k in cfg}})
     train_cfg = make_hlc_train_cfg()
     apply_overrides(train_cfg, cfg.get("overrides") or [])  # the run's --set, so its checkpoint fits
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
@@ -400,6 +403,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="reward the text's rewrite into pose phrases (see enhance-text) instead of the text itself")
     p.add_argument("--w-text", type=float, default=None, help="weight of the text-similarity reward (default 1.0)")
     p.add_argument("--w-latent", type=float, default=None, help="weight of the latent prior exp(-4||z - z_hat||) (default 0.1)")
+    p.add_argument("--alive-bonus", type=float, default=None,
+                   help="reward per HLC step a world stays up (default: see HLCConfig.alive_bonus)")
     p.add_argument("--manifold-temperature", type=float, default=None,
                    help="the LLC gets a soft nearest latent of its set, softmax(z.L/T) (0: z itself, as the paper)")
     _add_start_arg(p)

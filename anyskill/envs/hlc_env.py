@@ -42,6 +42,12 @@ class HLCConfig:
     llc_steps: int = 5
     w_text: float = 1.0
     w_latent: float = 0.1
+    # reward for each HLC step a world does not fall during (ours; 0 is the paper's reward). CLIP's
+    # cosine between a person and any text sits at ~0.2-0.3, so under CLIP staying up earns reward
+    # and a fall or a similarity-drop reset forfeits it. The offline scorer's cosine is centred on
+    # the mocap (about 0 on average, negative for poses unlike the text): there a fall costs
+    # nothing and the reset it brings can even pay. The bonus gives back that incentive
+    alive_bonus: float = 0.0
     latent_candidates: int = 128
     early_termination: bool = True
     drop_patience: int = 8
@@ -151,7 +157,7 @@ class HLCEnv(VecEnv):
         # state, not of what the policy did, so its text reward is withheld for this step
         r_text = torch.where(done, torch.zeros_like(r_text), r_text)
         z_hat = self.nearest_llc_latent(z)
-        reward = c.w_text * r_text + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1))
+        reward = c.w_text * r_text + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1)) + c.alive_bonus * (~fell).float()
         dropped = (sim < self.similarity) & ~done
         self.drop_count.copy_(torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count)))
         self._episode_length += 1

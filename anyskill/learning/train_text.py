@@ -39,12 +39,11 @@ within ~1.5 s under 98% of the clip latents (README)."""
 
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
                     early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference",
-                    w_text: float | None = None, w_latent: float | None = None,
-                    manifold_temperature: float | None = None):
+                    hlc: dict | None = None):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
     ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
-    the renderer, the scorer and the reward (weights ``w_text`` / ``w_latent`` and
-    ``manifold_temperature``, 0 for off; None: :class:`HLCConfig`'s)."""
+    the renderer, the scorer and the reward; ``hlc`` sets :class:`HLCConfig` fields (``w_text``,
+    ``w_latent``, ``alive_bonus``, ...; None values keep the defaults)."""
     import warp as wp
 
     from ..envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
@@ -57,6 +56,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
 
     if start not in START_MODES:
         raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+    cfg = hlc_config(early_termination=early_termination, **(hlc or {}))
     text = text.strip()
     if not text:
         raise ValueError('TEXT is empty: say what the humanoid should do, e.g. TEXT="raise both arms"')
@@ -78,11 +78,22 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     renderer = BatchRenderer(base.sim)
     scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)), clip_checkpoint=clip_checkpoint)
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
-    settings = {k: float(v) for k, v in (("w_text", w_text), ("w_latent", w_latent),
-                                         ("manifold_temperature", manifold_temperature)) if v is not None}
-    env = HLCEnv(base, frozen, scorer, text, HLCConfig(early_termination=early_termination, **settings),
+    env = HLCEnv(base, frozen, scorer, text, cfg,
                  text_reward=make_text_reward(reward, **reward_kwargs))
     return env, renderer, scorer_name, llc_path
+
+
+def hlc_config(**settings) -> "HLCConfig":
+    """:class:`HLCConfig` with ``settings`` (None values skipped); an unknown name is refused by name."""
+    from dataclasses import fields
+
+    from ..envs import HLCConfig
+
+    known = {f.name for f in fields(HLCConfig)}
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        raise ValueError(f"unknown HLC setting(s) {unknown}; known: {sorted(known)}")
+    return HLCConfig(**{k: v for k, v in settings.items() if v is not None})
 
 
 def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100) -> dict:

@@ -110,19 +110,22 @@ class TestHLCEnv:
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(early_termination=False))
         assert not any(env.step(torch.ones(N, D))[2].any() for _ in range(9))
 
-    def test_a_low_head_ends_the_episode_without_text_reward(self):
+    def test_a_low_head_ends_the_episode_without_text_reward_or_alive_bonus(self):
         # zero LLC actions: the PD targets sit mid-range and the humanoid collapses within ~2 s
         base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu"), reset_mode="default", min_body_height={"head": 0.15}))
-        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False, w_latent=0.0))
+        cfg = HLCConfig(early_termination=False, w_latent=0.0, alive_bonus=0.3)
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", cfg)
         fell = torch.zeros(N, dtype=torch.bool)
         for _ in range(20):
             _, reward, done, extras = env.step(torch.ones(N, D))
+            up = ~extras["fell"] & ~fell
+            torch.testing.assert_close(reward[up], env.similarity[up] + 0.3)  # cosine + the bonus while up
             fell |= extras["fell"]
             assert torch.equal(extras["fell"], done & ~extras["time_outs"])
             if done.all():
                 break
         assert done.all() and fell.all()  # a fall in any of the 5 LLC steps counts, not just in the last
-        torch.testing.assert_close(reward, torch.zeros(N))  # the reset state earns nothing
+        torch.testing.assert_close(reward, torch.zeros(N))  # the reset state earns nothing, nor does the fall
 
     def test_empty_text_is_refused(self, base):
         with pytest.raises(ValueError, match="empty"):

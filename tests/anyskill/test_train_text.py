@@ -231,8 +231,12 @@ def test_reward_weights_reach_the_env():
     if not minilm_available():
         pytest.skip("MiniLM weights not installed")
     env, _, _, _ = build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
-                                  early_termination=True, num_envs=1, device="cpu", w_text=3.0, w_latent=0.0)  # fmt: skip
+                                  early_termination=True, num_envs=1, device="cpu",
+                                  hlc={"w_text": 3.0, "w_latent": 0.0, "alive_bonus": None})  # fmt: skip
     assert (env.cfg_hlc.w_text, env.cfg_hlc.w_latent) == (3.0, 0.0)
+    with pytest.raises(ValueError, match="unknown HLC setting.*w_txt"):
+        build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
+                       early_termination=True, num_envs=1, device="cpu", hlc={"w_txt": 3.0})  # fmt: skip
 
 
 def test_a_fall_scores_zero_for_the_rest_of_the_episode_in_the_falls_as_zero_score():
