@@ -44,9 +44,10 @@ class HLCConfig:
     w_latent: float = 0.1
     # reward for each HLC step a world does not fall during (ours; 0 is the paper's reward). CLIP's
     # cosine between a person and any text sits at ~0.2-0.3, so under CLIP staying up earns reward
-    # and a fall or a similarity-drop reset forfeits it. The offline scorer's cosine is centred on
-    # the mocap (about 0 on average, negative for poses unlike the text): there a fall costs
-    # nothing and the reset it brings can even pay. The bonus gives back that incentive
+    # and a fall or a similarity-drop reset forfeits it. The offline scorer's cosine is 0 for every
+    # pose that shows none of the text's posecodes (median over the mocap 0.04-0.2 for the paper's
+    # first five instructions), and a reset lands in a mocap frame that scores about the average:
+    # there a fall costs little and can pay. The bonus gives back the incentive to stay up
     alive_bonus: float = 0.0
     latent_candidates: int = 128
     early_termination: bool = True
