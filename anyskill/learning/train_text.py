@@ -19,11 +19,15 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-__all__ = ["DEFAULT_LLC", "START_MODES", "build_text_env", "make_hlc_train_cfg", "scale_actor_mean_init", "default_projection_warmup", "train_text",
+if TYPE_CHECKING:
+    from ..envs import HLCConfig
+
+__all__ = ["DEFAULT_LLC", "START_MODES", "build_text_env", "hlc_config", "make_hlc_train_cfg", "scale_actor_mean_init", "default_projection_warmup", "train_text",
            "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
@@ -46,7 +50,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     ``w_latent``, ``alive_bonus``, ...; None values keep the defaults)."""
     import warp as wp
 
-    from ..envs import EnvConfig, HLCConfig, HLCEnv, HumanoidEnv
+    from ..envs import EnvConfig, HLCEnv, HumanoidEnv
     from ..paths import REPO_ROOT
     from ..render import BatchRenderer
     from ..rewards.select import build_scorer
@@ -83,7 +87,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     return env, renderer, scorer_name, llc_path
 
 
-def hlc_config(**settings) -> "HLCConfig":
+def hlc_config(**settings) -> HLCConfig:
     """:class:`HLCConfig` with ``settings`` (None values skipped); an unknown name is refused by name."""
     from dataclasses import fields
 
