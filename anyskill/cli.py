@@ -109,14 +109,17 @@ def _slug(text: str) -> str:
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
 
 
-_HLC_ARGS = ("w_text", "w_latent", "alive_bonus", "manifold_temperature")  # train-text options that set HLCConfig fields
+_HLC_ARGS = ("w_text", "w_latent", "alive_bonus", "manifold_temperature", "seed")  # train-text options that set HLCConfig fields
 
 
 def _cmd_train_text(args) -> None:
+    import torch
+
     from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
                                       make_hlc_train_cfg, train_text)
     from .overrides import apply_overrides
 
+    torch.manual_seed(args.seed)  # the networks' init and the policy's noise; the starts stay the env's
     original = args.text
     if args.enhance:
         from .rewards.text_enhancement import enhance_instructions
@@ -407,6 +410,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="reward per HLC step a world stays up (default: see HLCConfig.alive_bonus)")
     p.add_argument("--manifold-temperature", type=float, default=None,
                    help="the LLC gets a soft nearest latent of its set, softmax(z.L/T) (0: z itself, as the paper)")
+    p.add_argument("--seed", type=int, default=0, help="seeds torch and the HLC env (the episode starts do not change)")
     _add_start_arg(p)
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
