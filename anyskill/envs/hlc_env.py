@@ -47,7 +47,8 @@ class HLCConfig:
     # and a fall or a similarity-drop reset forfeits it. The offline scorer's cosine is 0 for every
     # pose that shows none of the text's posecodes (median over the mocap 0.04-0.2 for the paper's
     # first five instructions), and a reset lands in a mocap frame that scores about the average:
-    # there a fall costs little and can pay. The bonus gives back the incentive to stay up
+    # there a fall costs little and can pay. The bonus gives back the incentive to stay up; on the
+    # CPU table 0.2 cut falls from 42% to 36% but lowered the scores (README), so it is off
     alive_bonus: float = 0.0
     latent_candidates: int = 128
     early_termination: bool = True
