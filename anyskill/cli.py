@@ -11,15 +11,9 @@ import os
 import sys
 from pathlib import Path
 
+from .atomic_io import write_json_atomic
+
 __all__ = ["main"]
-
-
-def _write_json_atomic(data: dict, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
 
 
 def _cmd_bench_sim(args) -> None:
@@ -35,7 +29,7 @@ def _cmd_bench_sim(args) -> None:
     result = bench_sim(worlds, blocks=args.blocks, block_steps=args.block_steps, warmup=args.warmup, device=args.device, motion_lib=motion_lib)
     print(json.dumps(result, indent=2))
     if args.out:
-        _write_json_atomic(result, args.out)
+        write_json_atomic(result, args.out)
 
 
 def _cmd_bench_pd(args) -> None:
@@ -44,7 +38,7 @@ def _cmd_bench_pd(args) -> None:
     result = bench_pd_stability(num_worlds=args.worlds, steps=args.steps, device=args.device)
     print(json.dumps(result, indent=2))
     if args.out:
-        _write_json_atomic(result, args.out)
+        write_json_atomic(result, args.out)
 
 
 def _has_cuda(device: str | None) -> bool:
@@ -141,7 +135,7 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original}
-    _write_json_atomic(run_cfg, run_dir / "text_run.json")
+    write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
     runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
@@ -169,7 +163,7 @@ def _cmd_enhance_text(args) -> None:
         status = "kept" if e.kept else f"dropped: {e.reason}"
         print(f"{i:3d}  {e.score:.2f}  {e.original!r} -> {e.text!r}  ({status})")
     if args.out:
-        _write_json_atomic({"results": [e.as_dict() for e in results]}, args.out)
+        write_json_atomic({"results": [e.as_dict() for e in results]}, args.out)
 
 
 def _add_start_arg(p) -> None:
@@ -188,7 +182,7 @@ def _cmd_text_baselines(args) -> None:
     result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), **text_baselines(env)}
     print(json.dumps(result, indent=2))
     if args.out:
-        _write_json_atomic(result, args.out)
+        write_json_atomic(result, args.out)
 
 
 def _cmd_eval_text(args) -> None:
@@ -228,7 +222,7 @@ def _cmd_bench_render(args) -> None:
                                 clip_model=None if args.no_clip else args.clip_model, newton_camera=not args.no_newton)
     print(json.dumps(result, indent=2))
     if args.out:
-        _write_json_atomic(result, args.out)
+        write_json_atomic(result, args.out)
 
 
 def _cmd_bench_text(args) -> None:
@@ -246,7 +240,7 @@ def _cmd_bench_text(args) -> None:
         out["projection_speedup_steps_per_s"] = round(results[1]["hlc_steps_per_s"] / results[0]["hlc_steps_per_s"], 2)
     print(json.dumps(out, indent=2))
     if args.out:
-        _write_json_atomic(out, args.out)
+        write_json_atomic(out, args.out)
 
 
 def _cmd_bench_llc(args) -> None:
@@ -265,7 +259,7 @@ def _cmd_bench_llc(args) -> None:
     out = {"benchmark": "llc", "results": results}
     print(json.dumps(out, indent=2))
     if args.out:
-        _write_json_atomic(out, args.out)
+        write_json_atomic(out, args.out)
 
 
 def _cmd_eval_llc(args) -> None:

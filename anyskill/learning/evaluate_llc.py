@@ -14,13 +14,13 @@
 
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 from types import SimpleNamespace
 
 import torch
 import torch.nn.functional as F
+
+from ..atomic_io import write_json_atomic
 
 __all__ = ["load_llc_runner", "frozen_llc_runner", "evaluate_llc"]
 
@@ -147,9 +147,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "top5_retrieval": float((rank < 5).float().mean()),
         "chance_top1": 1.0 / num_clips,
     }
-    tmp = out_dir / "eval.json.tmp"
-    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
-    os.replace(tmp, out_dir / "eval.json")
+    write_json_atomic(metrics, out_dir / "eval.json")
     render_stick_figure_grid_gif([v for _, v in videos], ml.parent_indices, out_dir / "llc_grid.gif",
                                  titles=[name.removesuffix(".npz")[:22] for name, _ in videos], fps=hz, stride=3)
     if run_dir is not None and any(Path(run_dir).glob("events.out.tfevents*")):

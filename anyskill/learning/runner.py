@@ -8,7 +8,6 @@ a truncated ``model_*.pt``.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from dataclasses import asdict
@@ -18,6 +17,7 @@ import torch
 
 from rsl_rl.runners import OnPolicyRunner
 
+from ..atomic_io import write_json_atomic
 from ..paths import REPO_ROOT
 
 __all__ = ["AtomicRunner", "latest_checkpoint", "train_llc"]
@@ -68,9 +68,7 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     main_rank = runner.gpu_global_rank == 0  # with torchrun, only rank 0 writes configs, logs and checkpoints
     if main_rank:
         config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg}
-        tmp = run_dir / "config.json.tmp"
-        tmp.write_text(json.dumps(config, indent=2, default=str))
-        os.replace(tmp, run_dir / "config.json")
+        write_json_atomic(config, run_dir / "config.json", default=str)
     bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not (progress and main_rank))
     runner.alg.progress = bar
     runner.alg.deadline = None if max_seconds is None else time.time() + max_seconds

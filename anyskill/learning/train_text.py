@@ -16,13 +16,14 @@ writes:
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+from ..atomic_io import write_json_atomic
 
 if TYPE_CHECKING:
     from ..envs import HLCConfig
@@ -211,12 +212,6 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     return runner
 
 
-def _write_json_atomic(data: dict, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
 def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every,
                   projection_refit_every: int = 10) -> None:
     """Plain training, or a warm-up with the real scorer, the projection fit, and training on it (refitted
@@ -240,7 +235,7 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
     def save():
         torch.save(proj.projection.state_dict(), run_dir / "projection.pt")
-        _write_json_atomic({**fits[-1], "fits": fits}, run_dir / "projection.json")
+        write_json_atomic({**fits[-1], "fits": fits}, run_dir / "projection.json")
 
     save()
     done = warm
@@ -395,7 +390,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
                                    "similarity_score": round(float(other["score"].mean()), 3),
                                    "similarity_score_falls_as_zero": round(float(other["score_falls_as_zero"].mean()), 3),
                                    "fall_rate": float(other["fell"].float().mean())}
-    _write_json_atomic(scores, out_dir / "scores.json")
+    write_json_atomic(scores, out_dir / "scores.json")
     tmp = out_dir / "states.tmp.npz"
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),
                         similarity=sim.cpu().numpy(), episode_length_hlc_steps=lengths.cpu().numpy(),
