@@ -18,9 +18,10 @@ $(STAMP): setup.py
 
 install: $(STAMP)
 
-# Re-author assets_usd/humanoid.usda from the data folder's MJCF (committed; rerun after editing the MJCF).
+# Re-author assets_usd/humanoid.usda from the data folder's MJCF and the scenes of assets_usd/scenes/ (committed).
 assets: $(STAMP)
 	$(PY) scripts/make_humanoid_usd.py
+	$(PY) scripts/make_scene_usd.py
 
 test: $(STAMP)
 	$(PY) -m pytest tests -q
@@ -71,11 +72,13 @@ bench-text: $(STAMP)
 	$(PY) -m anyskill.cli bench-text $(BENCH_TEXT_ARGS)
 
 # One instruction -> a trained high-level policy on the shipped LLC (models/llc_default.pt; --llc PATH for another).
+# SCENE=ball|door|chair|pillar (or a scene USD) puts an object beside the humanoid: TEXT="kick the ball" SCENE=ball
 TEXT ?=
 TEXT_ARGS ?=
+SCENE ?=
 train-text: $(STAMP)
 	@test -n "$(TEXT)" || { echo 'make train-text TEXT="raise both arms"'; exit 2; }
-	$(PY) -m anyskill.cli train-text "$(TEXT)" $(TEXT_ARGS)
+	$(PY) -m anyskill.cli train-text "$(TEXT)" $(if $(SCENE),--scene "$(SCENE)") $(TEXT_ARGS)
 
 # Filter, de-duplicate, score and rewrite instructions (one per line) into pose phrases.
 TEXTS ?= $(or $(ANYSKILL_DATA),../shared/data)/texts/paper_instructions.txt

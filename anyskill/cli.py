@@ -126,7 +126,7 @@ def _cmd_train_text(args) -> None:
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start,
-        hlc={k: getattr(args, k) for k in _HLC_ARGS})
+        hlc={k: getattr(args, k) for k in _HLC_ARGS}, scene=args.scene)
     run_dir = Path(args.run_dir or f"runs/text/{_slug(original)}")
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
@@ -134,7 +134,7 @@ def _cmd_train_text(args) -> None:
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
-               "original_text": original}
+               "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None}
     write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
@@ -173,13 +173,18 @@ def _add_start_arg(p) -> None:
                    help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
 
 
+def _add_scene_arg(p) -> None:
+    p.add_argument("--scene", default=None,
+                   help="an interaction scene: ball, door, chair, pillar (assets_usd/scenes/) or a scene USD file")
+
+
 def _cmd_text_baselines(args) -> None:
     from .learning.train_text import build_text_env, text_baselines
 
     env, _, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward="cosine",
-        early_termination=True, num_envs=args.num_envs, device=args.device, start=args.start)
-    result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), **text_baselines(env)}
+        early_termination=True, num_envs=args.num_envs, device=args.device, start=args.start, scene=args.scene)
+    result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), "scene": args.scene, **text_baselines(env)}
     print(json.dumps(result, indent=2))
     if args.out:
         write_json_atomic(result, args.out)
@@ -203,7 +208,7 @@ def _cmd_eval_text(args) -> None:
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
         start=cfg.get("start", "rest"),  # runs from before the option started at rest
         hlc={"manifold_temperature": 0.0, "alive_bonus": 0.0,  # runs from before these options: off
-             **{k: cfg[k] for k in _HLC_ARGS if k in cfg}})
+             **{k: cfg[k] for k in _HLC_ARGS if k in cfg}}, scene=(cfg.get("scene") or {}).get("path"))
     train_cfg = make_hlc_train_cfg()
     apply_overrides(train_cfg, cfg.get("overrides") or [])  # the run's --set, so its checkpoint fits
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
@@ -406,6 +411,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="the LLC gets a soft nearest latent of its set, softmax(z.L/T) (0: z itself, as the paper)")
     p.add_argument("--seed", type=int, default=0, help="seeds torch and the HLC env (the episode starts do not change)")
     _add_start_arg(p)
+    _add_scene_arg(p)
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
@@ -440,6 +446,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("text-baselines", help="scores without an HLC: random latents, and the best single clip latent")
     p.add_argument("text")
     _add_start_arg(p)
+    _add_scene_arg(p)
     p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
     p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"))
     p.add_argument("--clip-checkpoint", default=None)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["REPO_ROOT", "DataNotFoundError", "data_root", "humanoid_usd_path", "humanoid_mjcf_path"]
+__all__ = ["REPO_ROOT", "DataNotFoundError", "data_root", "humanoid_usd_path", "humanoid_mjcf_path", "scenes_dir"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """The checkout (or install prefix) that holds ``anyskill/``, ``assets_usd/`` and ``kernels/``."""
@@ -48,3 +48,8 @@ def humanoid_mjcf_path() -> Path:
     if not path.is_file():
         raise DataNotFoundError(f"humanoid MJCF not found at {path}: set ANYSKILL_DATA to the data folder")
     return path
+
+
+def scenes_dir() -> Path:
+    """The shipped interaction scenes (``<name>.usda``), written by ``scripts/make_scene_usd.py``."""
+    return REPO_ROOT / "assets_usd" / "scenes"

@@ -58,7 +58,13 @@ class CameraConfig:
     offset: tuple[float, float, float] = (3.0, 0.0, 1.0)
     """Eye position relative to the world origin (the humanoid faces +x at rest: a frontal view)."""
     target_body: str = "pelvis"
-    """Body (``HumanoidSpec.body_names``) whose origin the camera looks at, every frame."""
+    """Body whose origin the camera looks at, every frame: one of ``HumanoidSpec.body_names`` or a
+    scene body's prim name (``HumanoidSim.scene_body_names``, e.g. a scene's ``object``)."""
+    look_at_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Added to the look-at point [m], world frame."""
+    look_at_humanoid: float = 0.0
+    """Share of the way from the target's origin to the pelvis that the look-at point moves (a scene's
+    object that rolls away would otherwise take the humanoid out of the picture)."""
     follow: bool = False
     """Shift the eye horizontally with the target (eye = target x, y + offset x, y; height offset z)."""
     uint8: bool = False
@@ -87,8 +93,9 @@ class ShadingConfig:
     ground_a: tuple[float, float, float] = (0.62, 0.62, 0.58)
     ground_b: tuple[float, float, float] = (0.45, 0.46, 0.43)
     part_colors: dict[str, tuple[float, float, float]] = field(default_factory=lambda: dict(DEFAULT_PART_COLORS))
-    object_color: tuple[float, float, float] | None = (0.70, 0.50, 0.30)
-    """Albedo of shapes matching no part (scene objects); None keeps Newton's ``shape_color``."""
+    object_color: tuple[float, float, float] | None = None
+    """Albedo of shapes matching no part (scene objects); None keeps Newton's ``shape_color`` (a USD
+    ``displayColor``, as the shipped scenes author)."""
 
 
 def _leaf(label: str) -> str:
@@ -126,14 +133,19 @@ class BatchRenderer:
         self.device = sim.device
         self.torch_device = torch.device(wp.device_to_torch(self.device))
         spec = sim.spec
-        if self.camera.target_body not in spec.body_names:
-            raise ValueError(f"CameraConfig.target_body {self.camera.target_body!r} is not one of {spec.body_names}")
+        scene_bodies = list(getattr(sim, "scene_body_names", []))
+        if self.camera.target_body not in spec.body_names and self.camera.target_body not in scene_bodies:
+            raise ValueError(f"CameraConfig.target_body {self.camera.target_body!r} is not one of the humanoid's "
+                             f"{spec.body_names} or the scene's {scene_bodies}")
         if self.camera.width < 1 or self.camera.height < 1 or not 0.0 < self.camera.fov_deg < 180.0:
             raise ValueError(f"CameraConfig: bad image size or field of view {self.camera}")
         if self.shading.supersample < 1:
             raise ValueError(f"ShadingConfig.supersample must be >= 1, got {self.shading.supersample}")
         self.body_index_np = np.asarray(sim.body_index_np, dtype=np.int64)  # canonical body -> per-world body
-        self.target_body = int(self.body_index_np[spec.body_names.index(self.camera.target_body)])
+        if self.camera.target_body in spec.body_names:
+            self.target_body = int(self.body_index_np[spec.body_names.index(self.camera.target_body)])
+        else:
+            self.target_body = sim.scene_body(self.camera.target_body)
         self._build_template(sim.model)
         self._buffers: dict[str, wp.array] | None = None
         self.hit_shape: torch.Tensor | None = None
@@ -242,7 +254,9 @@ class BatchRenderer:
         n = body_q.shape[0]
         b = self._buffers_for(n)
         with self._on_torch_stream():
-            rk.launch_camera_poses(body_q, self.target_body, self.camera.offset, b["camera_pose"], follow=self.camera.follow)
+            rk.launch_camera_poses(body_q, self.target_body, self.camera.offset, b["camera_pose"], follow=self.camera.follow,
+                                   look_at_offset=self.camera.look_at_offset, mix_body=int(self.body_index_np[0]),
+                                   mix=self.camera.look_at_humanoid)  # fmt: skip
             if self.shape_count:
                 rk.launch_shape_poses(body_q, self.shape_body, self.shape_transform, b["shape_pose"])
             rk.launch_render_worlds(b["camera_pose"], b["shape_pose"], self.shape_type, self.shape_scale, self.shape_color,
@@ -270,21 +284,29 @@ class BatchRenderer:
 
         ``body_q`` (N, bodies, 7): body origin positions [m] and rotations (xyzw), world frame. With
         ``order="canonical"`` the bodies are ``HumanoidSpec.body_names`` (a ``MotionState``'s
-        ``torch.cat([body_pos, body_rot], -1)``) and only the humanoid is drawn; with ``order="sim"``
-        they are the simulator's per-world bodies and scene shapes are drawn too. Same output as
-        :meth:`render`, N images.
+        ``torch.cat([body_pos, body_rot], -1)``), optionally followed by the scene's bodies
+        (``HumanoidSim.scene_body_names``, as ``HLCEnv.body_poses`` records them); without those only
+        the humanoid is drawn (a scene target is then looked at in its authored pose). With
+        ``order="sim"`` they are the simulator's per-world bodies and scene shapes are drawn too.
+        Same output as :meth:`render`, N images.
         """
         if order not in ("canonical", "sim"):
             raise ValueError(f"order must be 'canonical' or 'sim', got {order!r}")
         body_q = body_q.to(self.torch_device, torch.float32)
-        want = len(self.body_index_np) if order == "canonical" else self.sim.bodies_per_world
-        if body_q.ndim != 3 or body_q.shape[1:] != (want, 7):
-            raise ValueError(f"body_q must be (N, {want}, 7) for order={order!r}, got {tuple(body_q.shape)}")
-        shape_count = self.humanoid_shape_count if order == "canonical" else self.shape_count
+        scene = np.asarray(getattr(self.sim, "scene_body_index_np", np.zeros(0, np.int64)), dtype=np.int64)
+        humanoid = len(self.body_index_np)
+        wants = (humanoid, humanoid + len(scene)) if order == "canonical" else (self.sim.bodies_per_world,)
+        if body_q.ndim != 3 or body_q.shape[1] not in wants or body_q.shape[2] != 7:
+            raise ValueError(f"body_q must be (N, {' or '.join(map(str, sorted(set(wants))))}, 7) for order={order!r}, "
+                             f"got {tuple(body_q.shape)}")
+        shape_count = self.shape_count
         if order == "canonical":
-            full = torch.zeros(body_q.shape[0], self.sim.bodies_per_world, 7, device=self.torch_device)
-            full[..., 6] = 1.0
-            full[:, torch.as_tensor(self.body_index_np, device=self.torch_device)] = body_q
+            with_scene = body_q.shape[1] > humanoid or not len(scene)
+            shape_count = self.shape_count if with_scene else self.humanoid_shape_count
+            initial = torch.as_tensor(self.sim.model.body_q.numpy()[: self.sim.bodies_per_world], device=self.torch_device)
+            full = initial[None].repeat(body_q.shape[0], 1, 1)  # bodies not given: their authored pose
+            index = np.concatenate((self.body_index_np, scene))[: body_q.shape[1]]
+            full[:, torch.as_tensor(index, device=self.torch_device)] = body_q
             body_q = full
         self._poses = body_q.contiguous()  # the Warp view below shares this memory: keep it alive
         return self._render(wp.from_torch(self._poses, dtype=wp.transform), shape_count)

@@ -19,7 +19,7 @@ import torch
 import warp as wp
 
 from .asset import HumanoidSpec, load_humanoid_spec
-from .kernels.resets import world_mask_to_articulations, zero_masked_rows
+from .kernels.resets import restore_masked_columns, world_mask_to_articulations, zero_masked_rows
 from .paths import humanoid_usd_path
 from .rotations import quat_rotate
 
@@ -125,9 +125,18 @@ class HumanoidSim:
         world = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(world)
         world.add_usd(str(asset), enable_self_collisions=cfg.self_collisions)
+        humanoid_joints = world.joint_count
         for scene in cfg.scene_paths:
+            if not Path(scene).is_file():
+                raise FileNotFoundError(f"SimConfig.scene_paths: scene USD {scene} not found")
             world.add_usd(str(scene))
+        # a scene body on a joint to the world (a hinged door, a welded pillar) comes in outside any
+        # articulation, and Newton's FK only poses articulations: give each such joint its own
+        orphans = [j for j in range(humanoid_joints, world.joint_count) if world.joint_articulation[j] < 0]
+        for j in orphans:
+            world.add_articulation([j], label=f"scene_{world.body_label[world.joint_child[j]]}")
         self._name_maps(world)
+        self._scene_maps(world, humanoid_joints)
         if cfg.pd_mode == PDMode.EXPLICIT:
             for d in self._hinge_qd:
                 world.joint_target_ke[d] = 0.0
@@ -206,6 +215,34 @@ class HumanoidSim:
         self.root_q_start = q_start[root_joint[0]]
         self.root_qd_start = qd_start[root_joint[0]]
 
+    def _scene_maps(self, world, humanoid_joints: int) -> None:
+        """Scene bodies (per-world indices, labels) and the coordinates of the scene's joints with their
+        authored values, which every reset of a world restores."""
+        humanoid = set(int(b) for b in self.body_index_np)
+        self.scene_body_index_np = np.array([b for b in range(world.body_count) if b not in humanoid], dtype=np.int32)
+        self.scene_body_names = [_leaf(world.body_label[b]) for b in self.scene_body_index_np]
+        q_start, qd_start = list(world.joint_q_start), list(world.joint_qd_start)
+        q_cols: list[int] = []
+        qd_cols: list[int] = []
+        for j in range(humanoid_joints, world.joint_count):
+            q_end = q_start[j + 1] if j + 1 < world.joint_count else world.joint_coord_count
+            qd_end = qd_start[j + 1] if j + 1 < world.joint_count else world.joint_dof_count
+            q_cols += range(q_start[j], q_end)
+            qd_cols += range(qd_start[j], qd_end)
+        q0 = np.asarray(world.joint_q, dtype=np.float32)
+        qd0 = np.asarray(world.joint_qd, dtype=np.float32)
+        dev = self.device
+        self._scene_q_cols = wp.array(np.array(q_cols, dtype=np.int32), dtype=wp.int32, device=dev)
+        self._scene_q0 = wp.array(q0[q_cols] if q_cols else np.zeros(0, np.float32), dtype=wp.float32, device=dev)
+        self._scene_qd_cols = wp.array(np.array(qd_cols, dtype=np.int32), dtype=wp.int32, device=dev)
+        self._scene_qd0 = wp.array(qd0[qd_cols] if qd_cols else np.zeros(0, np.float32), dtype=wp.float32, device=dev)
+
+    def scene_body(self, name: str) -> int:
+        """Per-world index of the scene body whose prim is called ``name`` (the last path element)."""
+        if name not in self.scene_body_names:
+            raise ValueError(f"no scene body {name!r}; the scene's bodies: {self.scene_body_names or 'none'}")
+        return int(self.scene_body_index_np[self.scene_body_names.index(name)])
+
     def _views(self, state) -> _Views:
         n = self.num_worlds
         return _Views(
@@ -265,11 +302,19 @@ class HumanoidSim:
         self.refresh_reset_worlds(self._reset_mask)
 
     def refresh_reset_worlds(self, mask: wp.array) -> None:
-        """After joint state was written for the worlds in ``mask`` (num_worlds,) bool: body poses by FK
-        (of every articulation in those worlds: the humanoid and any free scene objects), and MuJoCo's
-        warm start forgotten so a diverged world cannot poison its next episode."""
+        """After joint state was written for the worlds in ``mask`` (num_worlds,) bool: scene objects
+        back to their authored state, body poses by FK (of every articulation in those worlds: the
+        humanoid and the scene's), and MuJoCo's warm start forgotten so a diverged world cannot
+        poison its next episode."""
         import newton
 
+        n = self.num_worlds
+        if self._scene_q_cols.shape[0]:
+            wp.launch(restore_masked_columns, dim=(n, self._scene_q_cols.shape[0]), device=self.device,
+                      inputs=[mask, self._scene_q_cols, self._scene_q0, self.views.joint_q])
+        if self._scene_qd_cols.shape[0]:
+            wp.launch(restore_masked_columns, dim=(n, self._scene_qd_cols.shape[0]), device=self.device,
+                      inputs=[mask, self._scene_qd_cols, self._scene_qd0, self.views.joint_qd])
         wp.launch(world_mask_to_articulations, dim=self.model.articulation_count,
                   inputs=[mask, self.model.articulation_world], outputs=[self._articulation_mask], device=self.device)
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self._articulation_mask)

@@ -394,15 +394,22 @@ def compute_camera_poses(
     target_body: int,
     eye_offset: wp.vec3,
     follow: int,
+    look_at_offset: wp.vec3,
+    mix_body: int,
+    mix: float,
     camera_pose: wp.array[wp.transform],
 ):
     """Look-at camera of world w: eye at ``eye_offset`` [m] (world origin at 0; with ``follow``, shifted by
-    the target's x, y), aimed at the origin of body ``target_body`` (per-world index), z up.
+    the target's x, y), aimed at the origin of body ``target_body`` (per-world index), moved a share
+    ``mix`` of the way to body ``mix_body``'s origin, plus ``look_at_offset`` (world frame), z up.
 
     The camera's local -z is the view direction, +x image right, +y image up.
     """
     w = wp.tid()
     target = wp.transform_get_translation(body_q[w, target_body])
+    if mix != 0.0:
+        target = target + mix * (wp.transform_get_translation(body_q[w, mix_body]) - target)
+    target = target + look_at_offset
     eye = eye_offset
     if follow != 0:
         eye = eye_offset + wp.vec3(target[0], target[1], 0.0)
@@ -551,16 +558,21 @@ def render_worlds(
 
 
 # ----------------------------------------------------------------------------- launchers
-def launch_camera_poses(body_q, target_body: int, eye_offset, camera_pose, *, follow: bool = False, device=None) -> None:
+def launch_camera_poses(body_q, target_body: int, eye_offset, camera_pose, *, follow: bool = False,
+                        look_at_offset=(0.0, 0.0, 0.0), mix_body: int = 0, mix: float = 0.0, device=None) -> None:  # fmt: skip
     """Aim one camera per world at body ``target_body`` of ``body_q`` (num_worlds, bodies) transforms.
 
     Inputs: ``eye_offset`` (3,) [m] eye position relative to the world origin (x, y relative to the
-    target with ``follow``). Output: ``camera_pose`` (num_worlds,) transforms, camera looks along -z.
+    target with ``follow``); the look-at point is the target's origin moved a share ``mix`` towards
+    body ``mix_body``'s, plus ``look_at_offset`` (3,) [m].
+    Output: ``camera_pose`` (num_worlds,) transforms, camera looks along -z.
     """
+    vec = lambda v: wp.vec3(*[float(x) for x in v])  # noqa: E731
     wp.launch(
         compute_camera_poses,
         dim=body_q.shape[0],
-        inputs=[body_q, int(target_body), wp.vec3(*[float(v) for v in eye_offset]), int(bool(follow))],
+        inputs=[body_q, int(target_body), vec(eye_offset), int(bool(follow)), vec(look_at_offset), int(mix_body),
+                float(mix)],
         outputs=[camera_pose],
         device=device or body_q.device,
     )

@@ -143,6 +143,19 @@ def zero_masked_rows(mask: wp.array[wp.bool], values: wp.array2d[wp.float32]):
 
 
 @wp.kernel
+def restore_masked_columns(
+    mask: wp.array[wp.bool],
+    columns: wp.array[wp.int32],
+    initial: wp.array[wp.float32],
+    values: wp.array2d[wp.float32],
+):
+    """values[w, columns[k]] = initial[k] where mask[w]: scene objects back to their authored state."""
+    w, k = wp.tid()
+    if mask[w]:
+        values[w, columns[k]] = initial[k]
+
+
+@wp.kernel
 def advance_counter(counter: wp.array[wp.int32]):
     """counter[0] += 1: a fresh random stream for the next reset launch (graph-safe)."""
     counter[0] = counter[0] + 1

@@ -13,6 +13,11 @@ z_hat the LLC latent nearest to z among ``latent_candidates`` drawn from the LLC
 official code's best match; keeps z on the manifold of natural motions). ``manifold_temperature``
 (off by default) hands the LLC a soft nearest latent of its set instead of z itself.
 
+With a scene (``scene_object``, an :class:`~anyskill.scene.SceneObject`), the observation is the
+humanoid's followed by the object's (position, rotation and velocities in the humanoid's heading
+frame); the LLC still sees the humanoid's only. There is no object-specific reward: the scorer
+sees the object (CLIP through the camera aimed at it, the offline scorer through its object phrases).
+
 Early termination as the paper states: the humanoid env resets a world whose head is under
 0.15 m (``EnvConfig.min_body_height``); here, a world whose similarity dropped
 ``drop_patience`` times in a row is reset with probability ``drop_reset_prob`` and its counter
@@ -66,10 +71,12 @@ class HLCConfig:
 class HLCEnv(VecEnv):
     """Latent actions (num_envs, latent_dim) at 1/llc_steps of the control rate; observations = humanoid observations."""
 
-    def __init__(self, env: HumanoidEnv, llc, scorer, text: str, cfg: HLCConfig | None = None, text_reward=None):
+    def __init__(self, env: HumanoidEnv, llc, scorer, text: str, cfg: HLCConfig | None = None, text_reward=None,
+                 scene_object=None):  # fmt: skip
         from ..rewards.variants import Cosine
 
         self.env, self.llc, self.scorer = env, llc, scorer
+        self.scene_object = scene_object
         self.text_reward = text_reward or Cosine()
         self.cfg_hlc = cfg or HLCConfig()
         self.cfg = env.cfg
@@ -86,6 +93,10 @@ class HLCEnv(VecEnv):
         self.drop_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.recorder: list[torch.Tensor] | None = None  # set to a list to record body poses every LLC step
         self._body_index = torch.as_tensor(env.sim.body_index_np, dtype=torch.long, device=self.device)
+        if scene_object is not None:  # recorded poses: the humanoid's bodies, then the scene's
+            scene = torch.as_tensor(env.sim.scene_body_index_np, dtype=torch.long, device=self.device)
+            self._body_index = torch.cat((self._body_index, scene))
+        self.body_names = list(env.spec.body_names) + (list(env.sim.scene_body_names) if scene_object is not None else [])
 
     def set_text(self, text: str) -> None:
         """Reward (and score) ``text`` from now on: its features are computed once, here."""
@@ -96,7 +107,8 @@ class HLCEnv(VecEnv):
         self.similarity = self._similarity()[1]
 
     def body_poses(self) -> torch.Tensor:
-        """(N, bodies, 7) canonical body origins and rotations (xyzw) of every world, world frame."""
+        """(N, bodies, 7) canonical body origins and rotations (xyzw) of every world, world frame (with a
+        scene, its bodies follow the humanoid's: ``body_names``)."""
         return wp.to_torch(self.env.sim.views.body_q)[:, self._body_index].clone()
 
     @property
@@ -129,7 +141,11 @@ class HLCEnv(VecEnv):
         return F.normalize(w @ self.llc_latents, dim=-1)
 
     def get_observations(self) -> TensorDict:
-        return TensorDict({"policy": self.env.obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
+        obs = self.env.obs_t.clone()
+        if self.scene_object is not None:
+            root = wp.to_torch(self.env.root_pos), wp.to_torch(self.env.root_rot)
+            obs = torch.cat((obs, self.scene_object.observations(*root)), dim=-1)
+        return TensorDict({"policy": obs}, batch_size=[self.num_envs], device=self.device)
 
     def reset(self) -> TensorDict:
         self.env.reset()

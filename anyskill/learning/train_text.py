@@ -44,23 +44,27 @@ within ~1.5 s under 98% of the clip latents (README)."""
 
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
                     early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference",
-                    hlc: dict | None = None):
+                    hlc: dict | None = None, scene: str | None = None):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
     ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
     the renderer, the scorer and the reward; ``hlc`` sets :class:`HLCConfig` fields (``w_text``,
-    ``w_latent``, ``alive_bonus``, ...; None values keep the defaults)."""
+    ``w_latent``, ``alive_bonus``, ...; None values keep the defaults). ``scene``: a shipped scene's
+    name or a scene USD (:func:`anyskill.scene.load_scene`): its object joins every world, the camera
+    aims at it, the HLC observes it and the offline scorer gets its object phrases."""
     import warp as wp
 
     from ..envs import EnvConfig, HLCEnv, HumanoidEnv
     from ..paths import REPO_ROOT
     from ..render import BatchRenderer
     from ..rewards.select import build_scorer
+    from ..scene import SceneObject, load_scene
     from ..rewards.variants import make_text_reward
     from ..sim import SimConfig, resolve_device
     from .frozen_llc import FrozenLLC
 
     if start not in START_MODES:
         raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+    scene_spec = load_scene(scene) if scene else None
     cfg = hlc_config(early_termination=early_termination, **(hlc or {}))
     text = text.strip()
     if not text:
@@ -72,7 +76,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
                                 f"(anyskill export-llc runs/llc/model_N.pt --out {DEFAULT_LLC}), or pass --llc")
     frozen = FrozenLLC(llc_path, device=str(wp.device_to_torch(device)))
     n = num_envs or (1024 if device.startswith("cuda") else 16)  # CPU: 16 learn faster per minute than 4
-    sim_cfg = SimConfig(num_worlds=n, device=device)
+    sim_cfg = SimConfig(num_worlds=n, device=device, scene_paths=(str(scene_spec.path),) if scene_spec else ())
     if start == "rest":
         base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="default"))
     else:
@@ -80,11 +84,12 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
 
         motion = MotionLib(device=str(wp.device_to_torch(device)))
         base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="reference", reference_centered=True), motion_lib=motion)
-    renderer = BatchRenderer(base.sim)
-    scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)), clip_checkpoint=clip_checkpoint)
+    obj = SceneObject(base.sim, scene_spec) if scene_spec else None
+    renderer = BatchRenderer(base.sim, scene_spec.camera() if scene_spec else None)
+    scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)),
+                                       clip_checkpoint=clip_checkpoint, scene_object=obj)
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
-    env = HLCEnv(base, frozen, scorer, text, cfg,
-                 text_reward=make_text_reward(reward, **reward_kwargs))
+    env = HLCEnv(base, frozen, scorer, text, cfg, text_reward=make_text_reward(reward, **reward_kwargs), scene_object=obj)
     return env, renderer, scorer_name, llc_path
 
 
@@ -223,13 +228,15 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
     real_scorer = hlc_env.scorer
     warm = min(projection_warmup, iterations)
-    collector = CollectingScorer(real_scorer)
+    # with a scene the projection reads the object too: the HLC's observation, not the humanoid's
+    inputs = (lambda env: hlc_env.get_observations()["policy"]) if getattr(hlc_env, "scene_object", None) is not None else None
+    collector = CollectingScorer(real_scorer, inputs=inputs)
     hlc_env.scorer = collector
     runner.learn(warm, init_at_random_ep_len=True)
     model, stats = fit_state_projection(*collector.pairs())
     fits = [{"iteration": runner.current_learning_iteration, **stats}]
     print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
-    proj = ProjectionScorer(model, real_scorer, check_every=projection_check_every,
+    proj = ProjectionScorer(model, real_scorer, check_every=projection_check_every, inputs=inputs,
                             collector=collector if projection_refit_every and projection_check_every else None)
     hlc_env.scorer = proj
 
@@ -395,7 +402,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),
                         similarity=sim.cpu().numpy(), episode_length_hlc_steps=lengths.cpu().numpy(),
                         num_frames=(lengths * env.cfg_hlc.llc_steps).cpu().numpy(),
-                        body_names=np.array(env.env.spec.body_names))
+                        body_names=np.array(env.body_names))
     os.replace(tmp, out_dir / "states.npz")
     if renderer is not None:
         t_end = int(lengths[best]) * env.cfg_hlc.llc_steps  # the frame after the last step is the reset state

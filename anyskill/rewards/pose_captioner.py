@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["BODY_NAMES", "Phrase", "PoseQuantities", "PoseCaptioner", "pose_quantities"]
+__all__ = ["BODY_NAMES", "Phrase", "PoseQuantities", "PoseCaptioner", "pose_quantities", "object_phrases"]
 
 BODY_NAMES = ("pelvis", "torso", "head", "right_upper_arm", "right_lower_arm", "right_hand", "left_upper_arm",
               "left_lower_arm", "left_hand", "right_thigh", "right_shin", "right_foot", "left_thigh", "left_shin",
@@ -46,6 +46,7 @@ class PoseQuantities:
     vel: Tensor  # (N, 3) root velocity in the heading frame [m/s] (zeros if unknown)
     yaw_rate: Tensor  # (N,) [rad/s], + counter-clockwise seen from above (a left turn)
     has_vel: Tensor  # (N,) 1 where velocities were given, else 0
+    obj: object = None  # anyskill.scene.ObjectQuantities of a scene's object, or None
 
 
 def _inner_angle(a: Tensor, joint: Tensor, b: Tensor) -> Tensor:
@@ -55,8 +56,9 @@ def _inner_angle(a: Tensor, joint: Tensor, b: Tensor) -> Tensor:
 
 
 def pose_quantities(body_pos: Tensor, root_lin_vel: Tensor | None = None, root_ang_vel: Tensor | None = None,
-                    body_names: Sequence[str] = BODY_NAMES) -> PoseQuantities:  # fmt: skip
-    """Compute :class:`PoseQuantities` from body origins (N, 15, 3) [m] world and root velocities (N, 3) world."""
+                    body_names: Sequence[str] = BODY_NAMES, scene_object=None) -> PoseQuantities:  # fmt: skip
+    """Compute :class:`PoseQuantities` from body origins (N, 15, 3) [m] world and root velocities (N, 3) world
+    (and, with a :class:`~anyskill.scene.SceneObject`, the object's quantities from its current state)."""
     idx = {n: i for i, n in enumerate(body_names)}
     p = body_pos
     left = p[:, idx["left_thigh"]] - p[:, idx["right_thigh"]]
@@ -82,11 +84,15 @@ def pose_quantities(body_pos: Tensor, root_lin_vel: Tensor | None = None, root_a
     has_vel = torch.ones(n, dtype=p.dtype, device=p.device) if root_lin_vel is not None else p.new_zeros(n)
     vel = to_heading(root_lin_vel[:, None])[:, 0] if root_lin_vel is not None else p.new_zeros(n, 3)
     yaw_rate = root_ang_vel[:, 2] if root_ang_vel is not None else p.new_zeros(n)
+    obj = None
+    if scene_object is not None:
+        canonical = p if tuple(body_names) == BODY_NAMES else p[:, [idx[b] for b in BODY_NAMES]]
+        obj = scene_object.quantities(canonical, root_lin_vel, lambda v: to_heading((v - origin)[:, None])[:, 0])
     return PoseQuantities(pos=pos, pelvis_z=pos[:, idx["pelvis"], 2], head_z=pos[:, idx["head"], 2],
                           lean_forward=lean_forward, lean_left=lean_left, tilt=tilt,
                           elbow=_inner_angle(pos[:, ua], pos[:, la], pos[:, hd]),
                           knee=_inner_angle(pos[:, th], pos[:, sh], pos[:, ft]),
-                          vel=vel, yaw_rate=yaw_rate, has_vel=has_vel)  # fmt: skip
+                          vel=vel, yaw_rate=yaw_rate, has_vel=has_vel, obj=obj)  # fmt: skip
 
 
 def _gt(x: Tensor, thr: float, scale: float) -> Tensor:
@@ -397,6 +403,46 @@ def _default_phrases() -> list[Phrase]:
     ]
 
 
+def object_phrases(noun: str) -> list[Phrase]:
+    """Phrases about a scene's object (``noun``: what texts call it), on :class:`~anyskill.scene.ObjectQuantities`:
+    contact by body part, sitting / standing on it, leaning on it, its motion, displacement, lift and
+    turn from where it was authored, and the humanoid's place and motion relative to it. Generic:
+    the same rules for a ball, a door or a chair; the noun only goes into the texts."""
+    n = noun
+    o = lambda q: q.obj  # noqa: E731
+    feet_z = lambda q: torch.minimum(_z(q, "right_foot"), _z(q, "left_foot"))  # noqa: E731
+    moving = lambda q: torch.maximum(_gt(o(q).speed, 0.4, 0.1), _gt(o(q).spin, 1.0, 0.25))  # noqa: E731
+    turned = lambda q: _gt(o(q).turned, 35 * DEG, 6 * DEG)  # noqa: E731
+    near = lambda q: _lt(o(q).pelvis_dist, 0.6, 0.1)  # noqa: E731
+    facing = lambda q: _lt(torch.atan2(o(q).pos[:, 1].abs(), o(q).pos[:, 0]), 30 * DEG, 6 * DEG)  # noqa: E731
+    return [
+        Phrase((f"touching the {n} with a hand", f"holding the {n}", f"a hand on the {n}"), 1.2,
+               lambda q: _lt(o(q).hand_dist, 0.08, 0.03)),
+        Phrase((f"kicking the {n}", f"a foot touching the {n}"), 1.2, lambda q: _lt(o(q).foot_dist, 0.08, 0.03)),
+        Phrase((f"sitting on the {n}", f"seated on the {n}"), 1.5,
+               lambda q: _lt(o(q).seat_dist, 0.04, 0.02) * _gt(q.pelvis_z, 0.3, 0.04) * _lt(q.tilt, 50 * DEG, 6 * DEG)),
+        Phrase((f"standing on the {n}", f"climbing onto the {n}"), 1.2,
+               lambda q: _lt(o(q).stand_dist, 0.04, 0.02) * _gt(feet_z(q), 0.3, 0.05)),
+        Phrase((f"leaning against the {n}", f"resting the body on the {n}"), 1.0,
+               lambda q: _lt(o(q).torso_dist, 0.1, 0.03) * _gt(q.pelvis_z, 0.5, 0.05)),
+        Phrase((f"the {n} moving", f"pushing the {n}", f"the {n} rolling"), 1.2, moving),
+        Phrase((f"the {n} sent far from where it was", f"the {n} pushed far away"), 1.0,
+               lambda q: _gt(o(q).displacement, 1.0, 0.2)),
+        Phrase((f"lifting the {n} up", f"the {n} held up in the air"), 1.2, lambda q: _gt(o(q).lift, 0.3, 0.06)),
+        Phrase((f"opening the {n}", f"the {n} swung open"), 1.2, turned),
+        Phrase((f"knocking the {n} over", f"the {n} tipped over"), 1.2, turned),
+        Phrase((f"standing next to the {n}", f"close to the {n}", f"beside the {n}"), 0.8,
+               lambda q: near(q) * _gt(q.pelvis_z, 0.6, 0.04)),
+        Phrase((f"far away from the {n}",), 0.6, lambda q: _gt(o(q).pelvis_dist, 2.0, 0.2)),
+        Phrase((f"facing the {n}", f"looking at the {n}"), 0.6, facing),
+        Phrase((f"walking toward the {n}", f"approaching the {n}"), 1.0, lambda q: _gt(o(q).approach, 0.4, 0.1)),
+        Phrase((f"walking away from the {n}", f"moving away from the {n}"), 1.0,
+               lambda q: _lt(o(q).approach, -0.4, 0.1)),
+        Phrase((f"walking around the {n}", f"circling the {n}"), 1.0,
+               lambda q: _gt(o(q).orbit, 0.5, 0.1) * _lt(o(q).pelvis_dist, 1.5, 0.2)),
+    ]
+
+
 class PoseCaptioner:
     """Fixed vocabulary of :class:`Phrase` posecodes; ``activations`` maps states to (N, P) in [0, 1].
 
@@ -404,10 +450,20 @@ class PoseCaptioner:
     each; ``weights``: (P,) float32, each phrase's weight in the agent feature (specific postures
     weigh more than generic ones such as "standing up straight"); ``directions``: (P,) direction
     tags or None. ``body_names``: the body order of ``body_pos`` (default the asset's).
+    ``scene_object`` (an :class:`~anyskill.scene.SceneObject`): adds :func:`object_phrases` for its
+    noun, computed from the object's current state in the simulator (so ``activations`` must be
+    given that simulator's worlds, in order).
     """
 
-    def __init__(self, phrases: Sequence[Phrase] | None = None, body_names: Sequence[str] = BODY_NAMES):
+    def __init__(self, phrases: Sequence[Phrase] | None = None, body_names: Sequence[str] = BODY_NAMES,
+                 scene_object=None):  # fmt: skip
         self._phrases = list(phrases) if phrases is not None else _default_phrases()
+        self.scene_object = scene_object
+        self.noun = scene_object.scene.noun if scene_object is not None else None
+        num_pose = len(self._phrases)
+        if scene_object is not None:
+            self._phrases += object_phrases(self.noun)
+        self.object_mask = torch.arange(len(self._phrases)) >= num_pose  # (P,) the object phrases
         self.body_names = tuple(body_names)
         missing = set(BODY_NAMES) - set(self.body_names)
         if missing:
@@ -424,7 +480,7 @@ class PoseCaptioner:
 
     def quantities(self, body_pos: Tensor, root_lin_vel: Tensor | None = None,
                    root_ang_vel: Tensor | None = None) -> PoseQuantities:  # fmt: skip
-        return pose_quantities(body_pos[:, self._perm], root_lin_vel, root_ang_vel)
+        return pose_quantities(body_pos[:, self._perm], root_lin_vel, root_ang_vel, scene_object=self.scene_object)
 
     def activations(self, body_pos: Tensor, body_rot: Tensor | None = None, root_lin_vel: Tensor | None = None,
                     root_ang_vel: Tensor | None = None) -> Tensor:  # fmt: skip

@@ -16,8 +16,10 @@ BENCH_SCORER_KINDS = SCORER_KINDS + ("clip-untrained",)
 
 
 def build_scorer(kind: str = "auto", *, renderer=None, device: str = "cpu", clip_checkpoint: str | None = None,
-                 clip_model: str | None = None, clip_pretrained: str | None = None, log=print):
-    """(scorer, name): a scorer with ``agent_features(env)`` and ``text_features(texts)``, and what it is."""
+                 clip_model: str | None = None, clip_pretrained: str | None = None, scene_object=None, log=print):
+    """(scorer, name): a scorer with ``agent_features(env)`` and ``text_features(texts)``, and what it is.
+    ``scene_object`` (an :class:`~anyskill.scene.SceneObject`) gives the offline scorer its object
+    phrases; CLIP sees the object in the renderer's images."""
     from .clip_scorer import DEFAULT_MODEL, DEFAULT_PRETRAINED, ClipScorer, ClipUnavailable, clip_weights_cached, load_clip
 
     if kind not in BENCH_SCORER_KINDS:
@@ -41,6 +43,9 @@ def build_scorer(kind: str = "auto", *, renderer=None, device: str = "cpu", clip
     elif kind == "auto":
         log(f"CLIP {model} weights ({tag}) are not cached here and no --clip-checkpoint was given; using the offline scorer")
     from .offline_scorer import OfflineScorer
+    from .pose_captioner import PoseCaptioner
 
-    scorer = OfflineScorer(device=device)
-    return scorer, "offline pose-caption scorer (MiniLM all-MiniLM-L6-v2)"
+    if scene_object is None:
+        return OfflineScorer(device=device), "offline pose-caption scorer (MiniLM all-MiniLM-L6-v2)"
+    scorer = OfflineScorer(PoseCaptioner(scene_object=scene_object), device=device)
+    return scorer, f"offline pose-caption scorer (MiniLM all-MiniLM-L6-v2) with {scene_object.scene.noun} phrases"

@@ -36,10 +36,13 @@ class StateProjection(nn.Module):
 
 
 class CollectingScorer:
-    """Scores with ``scorer`` and keeps up to ``capacity`` (observation, feature) pairs (a ring buffer)."""
+    """Scores with ``scorer`` and keeps up to ``capacity`` (observation, feature) pairs (a ring buffer).
+    ``inputs(env)``: the projection's input, default the humanoid observation ``env.obs_t`` (a scene
+    adds the object's: pass the HLC's observation)."""
 
-    def __init__(self, scorer, capacity: int = 200_000):
+    def __init__(self, scorer, capacity: int = 200_000, inputs=None):
         self.scorer, self.capacity = scorer, capacity
+        self.inputs = inputs or (lambda env: env.obs_t)
         self.obs: Tensor | None = None
         self.features: Tensor | None = None
         self.count = 0
@@ -49,7 +52,7 @@ class CollectingScorer:
 
     def agent_features(self, env) -> Tensor:
         feats = self.scorer.agent_features(env)
-        self.add(env.obs_t, feats)
+        self.add(self.inputs(env), feats)
         return feats
 
     def add(self, obs: Tensor, feats: Tensor) -> None:
@@ -108,10 +111,12 @@ def fit_state_projection(obs: Tensor, features: Tensor, *, epochs: int = 30, bat
 
 class ProjectionScorer:
     """Agent features from the projection MLP; the real scorer runs every ``check_every`` calls (0: never) for
-    drift, and its features go to ``collector`` (a ``CollectingScorer``, optional) for refits."""
+    drift, and its features go to ``collector`` (a ``CollectingScorer``, optional) for refits. ``inputs``: as
+    :class:`CollectingScorer`'s."""
 
-    def __init__(self, projection: StateProjection, real_scorer, *, check_every: int = 0, collector=None):
+    def __init__(self, projection: StateProjection, real_scorer, *, check_every: int = 0, collector=None, inputs=None):
         self.projection, self.real, self.check_every, self.collector = projection, real_scorer, check_every, collector
+        self.inputs = inputs or (lambda env: env.obs_t)
         self.calls = 0
         self.drift_cosine: float | None = None
 
@@ -120,11 +125,12 @@ class ProjectionScorer:
 
     @torch.no_grad()
     def agent_features(self, env) -> Tensor:
-        feats = self.projection(env.obs_t)
+        obs = self.inputs(env)
+        feats = self.projection(obs)
         self.calls += 1
         if self.check_every and self.calls % self.check_every == 0:
             real = F.normalize(self.real.agent_features(env).float(), dim=-1)
             self.drift_cosine = float((feats * real).sum(-1).mean())
             if self.collector is not None:
-                self.collector.add(env.obs_t, real)
+                self.collector.add(obs, real)
         return feats
