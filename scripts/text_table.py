@@ -33,7 +33,7 @@ def main(root: str = "runs/text_table") -> None:
                      "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
                      "trained_drop_rule": s.get("similarity_score_drop_rule"),
                      "episode_hlc_steps_drop_rule": s.get("mean_episode_length_hlc_steps_drop_rule"),
-                     "worlds": s["num_worlds"], "scorer": s["scorer"]})
+                     "worlds": s["num_worlds"], "scorer": s["scorer"], "scene": b.get("scene")})
     print("| instruction | trained HLC | random latents | best clip latent from every start (clip) "
           "| best clip, one-world screening | fall rate: trained / random / best clip |")
     print("| --- | --- | --- | --- | --- | --- |")
@@ -46,7 +46,8 @@ def main(root: str = "runs/text_table") -> None:
                                                                          r["best_clip_latent_all_starts_falls_as_zero"])
         falls = f"{r['fall_rate']:.2f} / {r['random_fall_rate']:.2f} / " + (
             "-" if r["best_clip_fall_rate_all_starts"] is None else f"{r['best_clip_fall_rate_all_starts']:.2f}")
-        print(f"| {r['text']} | {pair(r['trained'], r['trained_falls_as_zero'])} "
+        where = f" (scene: {r['scene']})" if r["scene"] else ""
+        print(f"| {r['text']}{where} | {pair(r['trained'], r['trained_falls_as_zero'])} "
               f"| {pair(r['random_latent'], r['random_latent_falls_as_zero'])} "
               f"| {every} ({r['best_clip'].removesuffix('.npz')}) | {r['best_clip_latent']:.1f} | {falls} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")

@@ -2,7 +2,8 @@
 # The README's instruction table: train-text on the first N paper instructions (offline scorer),
 # then the two baselines with the same measure, into runs/text_table/<i>/.
 #   bash scripts/text_table.sh [N=5] [PARALLEL=2] -- extra train-text args (e.g. --device cpu --num-envs 16 --max-minutes 4)
-# TEXTS=file takes the instructions from that file (one a line, # comments) instead of the paper's first N.
+# TEXTS=file takes the instructions from that file (one a line, # comments) instead of the paper's first N;
+# a line "TEXT<tab>SCENE" trains and scores that instruction in an interaction scene (--scene SCENE).
 # ROOT=folder writes elsewhere; a <i>/baselines.json already there is kept (the baselines depend only on the
 # instruction, the LLC, the starts and the number of worlds, not on the HLC's settings).
 set -eu
@@ -11,10 +12,12 @@ root=${ROOT:-runs/text_table}
 mkdir -p $root
 mapfile -t texts < <(grep -v '^#' "${TEXTS:-${ANYSKILL_DATA:-../shared/data}/texts/paper_instructions.txt}" | head -"$n")
 run_one() {
-  local i=$1 t=$2; shift 2
-  OMP_NUM_THREADS=1 python -m anyskill.cli train-text "$t" --scorer offline --run-dir "$root/$i" "$@" > "$root/$i.log" 2>&1
+  local i=$1 line=$2; shift 2
+  local t=${line%%$'\t'*} scene=()
+  [ "$t" != "$line" ] && scene=(--scene "${line#*$'\t'}")
+  OMP_NUM_THREADS=1 python -m anyskill.cli train-text "$t" --scorer offline --run-dir "$root/$i" "${scene[@]}" "$@" > "$root/$i.log" 2>&1
   [ -f "$root/$i/baselines.json" ] && return
-  OMP_NUM_THREADS=1 python -m anyskill.cli text-baselines "$t" --scorer offline --out "$root/$i/baselines.json" \
+  OMP_NUM_THREADS=1 python -m anyskill.cli text-baselines "$t" --scorer offline --out "$root/$i/baselines.json" "${scene[@]}" \
     $(printf '%s\n' "$@" | grep -A1 -E '^--(device|num-envs|llc)$' | grep -v -- '^--$' | tr '\n' ' ') >> "$root/$i.log" 2>&1
 }
 for i in "${!texts[@]}"; do
