@@ -190,6 +190,14 @@ def _cmd_text_baselines(args) -> None:
         write_json_atomic(result, args.out)
 
 
+def _run_scene(cfg: dict) -> str | None:
+    """The scene a train-text run used: its file if still there, else the shipped scene of that name."""
+    scene = cfg.get("scene") or {}
+    if not scene:
+        return None
+    return scene["path"] if Path(scene["path"]).is_file() else scene["name"]
+
+
 def _cmd_eval_text(args) -> None:
     from .learning import AtomicRunner, latest_checkpoint
     from .learning.train_text import build_text_env, evaluate_text_policy, make_hlc_train_cfg
@@ -208,7 +216,7 @@ def _cmd_eval_text(args) -> None:
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
         start=cfg.get("start", "rest"),  # runs from before the option started at rest
         hlc={"manifold_temperature": 0.0, "alive_bonus": 0.0,  # runs from before these options: off
-             **{k: cfg[k] for k in _HLC_ARGS if k in cfg}}, scene=(cfg.get("scene") or {}).get("path"))
+             **{k: cfg[k] for k in _HLC_ARGS if k in cfg}}, scene=_run_scene(cfg))
     train_cfg = make_hlc_train_cfg()
     apply_overrides(train_cfg, cfg.get("overrides") or [])  # the run's --set, so its checkpoint fits
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
