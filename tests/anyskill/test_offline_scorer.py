@@ -382,3 +382,11 @@ def test_empty_and_over_long_texts_are_refused_by_name():
     with pytest.raises(ValueError, match="context of 256"):
         scorer.text_features(["raise both arms " * 100])
     assert scorer.text_features(["raise both arms"]).shape == (1, scorer.dim)
+
+
+def test_scorers_share_one_minilm_per_device():
+    from anyskill.rewards.offline_scorer import minilm_available, shared_minilm
+
+    if not minilm_available():
+        pytest.skip("MiniLM weights not installed")
+    assert OfflineScorer().embedder is OfflineScorer().embedder is shared_minilm("cpu")
