@@ -133,7 +133,6 @@ class SceneObject:
         self.shape_pos, self.shape_rot = xf[:, :3], xf[:, 3:]
         q0 = torch.as_tensor(model.body_q.numpy()[self.body], dtype=torch.float32, device=tdev)
         self.initial_pos, self.initial_rot = q0[:3], q0[3:]
-        self.num_obs = 15
 
     def pose(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """(pos (N, 3), rot (N, 4) xyzw, linear (N, 3), angular (N, 3) velocity), world frame."""

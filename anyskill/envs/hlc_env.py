@@ -69,7 +69,8 @@ class HLCConfig:
 
 
 class HLCEnv(VecEnv):
-    """Latent actions (num_envs, latent_dim) at 1/llc_steps of the control rate; observations = humanoid observations."""
+    """Latent actions (num_envs, latent_dim) at 1/llc_steps of the control rate; observations = humanoid observations
+    (then the scene object's, with ``scene_object``)."""
 
     def __init__(self, env: HumanoidEnv, llc, scorer, text: str, cfg: HLCConfig | None = None, text_reward=None,
                  scene_object=None):  # fmt: skip

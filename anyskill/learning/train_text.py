@@ -57,8 +57,8 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     from ..paths import REPO_ROOT
     from ..render import BatchRenderer
     from ..rewards.select import build_scorer
-    from ..scene import SceneObject, load_scene
     from ..rewards.variants import make_text_reward
+    from ..scene import SceneObject, load_scene
     from ..sim import SimConfig, resolve_device
     from .frozen_llc import FrozenLLC
 
