@@ -8,8 +8,9 @@
 * held-out pairs (``anyskill/data/pose_text_heldout.json``, written independently and never used
   for tuning) ranked the same way, and the combined set (every instruction of both, so more
   distractors);
-* a second held-out set (``pose_text_heldout2.json``, 48 pairs written by someone who never read
-  the captioner's phrases or the activity lexicon), ranked the same way;
+* a second and a third held-out set (``pose_text_heldout2.json``, ``pose_text_heldout3.json``, 48
+  pairs each, written by someone who never read the captioner's phrases or the activity lexicon;
+  the second was scored blind once, then used to add posecodes), ranked the same way;
 * paraphrases: for each pair of same-meaning texts, the Spearman correlation of their scores
   over every ``frame_stride``-th frame of the listed clips, and the overlap of their top-k frames;
   control pairs (different meanings) give the level to compare against;
@@ -33,7 +34,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
 
 from anyskill.motion import MotionLib  # noqa: E402
-from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT_PATH, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
+from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT3_PATH, HELDOUT_PATH, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
 
 
 def _spearman(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -121,6 +122,7 @@ def main() -> None:
     dev = evaluate_devset(scorer, lib, devset)
     new = evaluate_devset(scorer, lib, heldout)
     new2 = evaluate_devset(scorer, lib, load_devset(HELDOUT2_PATH))
+    new3 = evaluate_devset(scorer, lib, load_devset(HELDOUT3_PATH))
     both = evaluate_devset(scorer, lib, dict(pairs=devset["pairs"] + heldout["pairs"]))
     para = paraphrase_check(scorer, lib, devset["paraphrases"])
     without, activity_pairs = {}, []
@@ -136,13 +138,13 @@ def main() -> None:
                                            rank=rank_with.get(p["instruction"], 1),
                                            rank_without_activities=rank_without.get(p["instruction"], 1)))
     if not args.verbose:
-        for r in (dev, new, new2, both):
+        for r in (dev, new, new2, new3, both):
             r.pop("misses")
         para.pop("paraphrases")
         para.pop("controls")
     report = dict(space=args.space, prior=not args.no_prior, num_phrases=scorer.captioner.num_phrases,
                   num_activities=len(scorer.activities), feature_dim=scorer.dim, scorer_load_s=round(load_s, 2),
-                  devset=dev, heldout=new, heldout2=new2, combined=both, without_activities=without, activity_pairs=activity_pairs,
+                  devset=dev, heldout=new, heldout2=new2, heldout3=new3, combined=both, without_activities=without, activity_pairs=activity_pairs,
                   paraphrase=para)  # fmt: skip
     if args.speed:
         report["speed"] = speed(scorer, lib)

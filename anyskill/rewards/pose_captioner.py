@@ -302,6 +302,50 @@ def _elbow_at_shoulder(q: PoseQuantities, side: str) -> Tensor:
     return level * _lt(q.elbow[:, k], 100 * DEG, 8 * DEG)
 
 
+def _other(side: str) -> str:
+    return "left" if side == "right" else "right"
+
+
+def _one_arm_out(q: PoseQuantities, side: str) -> Tensor:
+    return _arm_out(q, side) * (1 - _arm_out(q, _other(side)))
+
+
+def _punch(q: PoseQuantities, side: str) -> Tensor:
+    """One arm straight forward at shoulder height, the other elbow bent: a straight punch."""
+    k = L if side == "right" else R  # the other arm's index
+    level = _lt((_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm")).abs(), 0.15, 0.04)
+    return _arm_forward(q, side) * level * _lt(q.elbow[:, k], 100 * DEG, 10 * DEG) * _upright(q)
+
+
+def _lunge(q: PoseQuantities) -> Tensor:
+    """Feet far apart front to back, the front knee bent, hips lowered."""
+    front_right = _x(q, "right_foot") > _x(q, "left_foot")
+    front_knee = torch.where(front_right, q.knee[:, R], q.knee[:, L])
+    apart = _gt((_x(q, "left_foot") - _x(q, "right_foot")).abs(), 0.6, 0.05)
+    return apart * _lt(front_knee, 125 * DEG, 8 * DEG) * _lt(q.pelvis_z, 0.8, 0.04) * _gt(q.pelvis_z, 0.35, 0.04)
+
+
+def _leg_out_to_side(q: PoseQuantities, side: str) -> Tensor:
+    sign = -1.0 if side == "right" else 1.0
+    lateral = sign * (_y(q, f"{side}_foot") - _y(q, f"{side}_thigh"))
+    return _gt(lateral, 0.4, 0.05) * _gt(_z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot"), 0.15, 0.04)
+
+
+def _heel_behind(q: PoseQuantities, side: str) -> Tensor:
+    k = R if side == "right" else L
+    behind = _lt(_x(q, f"{side}_foot") - _x(q, f"{side}_thigh"), -0.15, 0.04)
+    raised = _gt(_z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot"), 0.25, 0.04)
+    return behind * raised * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
+
+
+def _twist_to(q: PoseQuantities, side: str) -> Tensor:
+    """Shoulders turned to one side of the hips (a turn to the left: the right shoulder comes forward)."""
+    sh = q.pos[:, B["left_upper_arm"], :2] - q.pos[:, B["right_upper_arm"], :2]
+    yaw = torch.atan2(-sh[:, 0], sh[:, 1])  # + counter-clockwise from above: a twist to the left
+    yaw = yaw if side == "left" else -yaw
+    return _gt(yaw, 30 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)
+
+
 def _either(rule: Callable[[PoseQuantities, str], Tensor]) -> Callable[[PoseQuantities], Tensor]:
     return lambda q: torch.maximum(rule(q, "right"), rule(q, "left"))
 
@@ -336,6 +380,10 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("holding both hands together off to one side", "gripping something with both hands beside the body"),
                1.0, _hands_together_to_one_side),
         Phrase(("an arm drawn back behind the body", "winding an arm back"), 0.8, _either(_arm_drawn_back)),
+        *[Phrase((f"holding only the {s} arm out to the side", f"{s} arm stretched out sideways"), 1.2,
+                 lambda q, s=s: _one_arm_out(q, s), direction=s) for s in ("right", "left")],
+        *[Phrase((f"punching forward with the {s} fist", f"throwing a {s} punch"), 1.0,
+                 lambda q, s=s: _punch(q, s), direction=s) for s in ("right", "left")],
         Phrase(("a bent elbow raised to shoulder height", "an elbow lifted sideways"), 0.8, _either(_elbow_at_shoulder)),
         # legs
         Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat),
@@ -362,6 +410,11 @@ def _default_phrases() -> list[Phrase]:
                direction="left"),
         Phrase(("standing with the feet wide apart", "legs spread apart"), 0.7,
                lambda q: _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05) * _upright(q)),
+        Phrase(("lunging forward with the front knee bent", "a deep lunge"), 1.2, _lunge),
+        *[Phrase((f"lifting the {s} leg out to the side", f"{s} leg raised sideways"), 1.0,
+                 lambda q, s=s: _leg_out_to_side(q, s), direction=s) for s in ("right", "left")],
+        *[Phrase((f"bending the {s} knee to lift the heel behind", f"{s} foot raised up behind the body"), 1.0,
+                 lambda q, s=s: _heel_behind(q, s), direction=s) for s in ("right", "left")],
         Phrase(("taking a long stride", "one foot far in front of the other"), 0.7,
                lambda q: _gt((_x(q, "left_foot") - _x(q, "right_foot")).abs(), 0.7, 0.05)),
         # torso
@@ -377,6 +430,8 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("in a push-up position", "body held straight and level on the hands"), 1.5, _plank),
         Phrase(("twisting the shoulders away from the hips", "rotating the upper body"), 0.8,
                lambda q: _gt(_twist(q), 35 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)),
+        *[Phrase((f"twisting the upper body to the {s}", f"turning the shoulders to the {s}"), 0.8,
+                 lambda q, s=s: _twist_to(q, s), direction=s) for s in ("right", "left")],
         # whole body
         Phrase(("lying on the floor", "lying down flat on the ground"), 2.0, _lying),
         Phrase(("on hands and knees", "on all fours", "crawling position"), 1.5, _on_all_fours),

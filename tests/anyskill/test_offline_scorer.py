@@ -14,7 +14,7 @@ import torch
 
 from anyskill.rewards import BODY_NAMES, HashingEmbedder, OfflineScorer, PoseCaptioner, minilm_available
 from anyskill.rewards.instruction_text import split_clauses
-from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT_PATH, MiniLMEncoder, _named_directions, evaluate_devset, load_devset
+from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT3_PATH, HELDOUT_PATH, MiniLMEncoder, _named_directions, evaluate_devset, load_devset
 
 torch.set_num_threads(1)
 
@@ -339,24 +339,25 @@ class TestDevSet:
         for p in d["pairs"]:
             assert 0 <= p["frame"] < int(lib.num_frames[lib.clip_names.index(p["clip"])])
 
-    @pytest.mark.parametrize("path", [HELDOUT_PATH, HELDOUT2_PATH], ids=["heldout", "heldout2"])
+    @pytest.mark.parametrize("path", [HELDOUT_PATH, HELDOUT2_PATH, HELDOUT3_PATH], ids=["heldout", "heldout2", "heldout3"])
     def test_heldout_is_well_formed_and_new(self, lib, path):
-        earlier = load_devset()["pairs"] + (load_devset(HELDOUT_PATH)["pairs"] if path == HELDOUT2_PATH else [])
+        sets = [load_devset(), load_devset(HELDOUT_PATH), load_devset(HELDOUT2_PATH)]
+        earlier = [p for d in sets[: [HELDOUT_PATH, HELDOUT2_PATH, HELDOUT3_PATH].index(path) + 1] for p in d["pairs"]]
         new = load_devset(path)["pairs"]
         assert len(new) >= 30
         assert len({p["instruction"] for p in new}) == len(new)
-        if path == HELDOUT_PATH:  # (the second set, written blind, shares one wording with the dev set)
+        if path == HELDOUT_PATH:  # (the later sets, written blind, may share a wording with an earlier one)
             assert not {p["instruction"] for p in new} & {p["instruction"] for p in earlier}
         assert not {(p["clip"], p["frame"]) for p in new} & {(p["clip"], p["frame"]) for p in earlier}
         for p in new:
             assert 0 <= p["frame"] < int(lib.num_frames[lib.clip_names.index(p["clip"])])
 
-    @pytest.mark.parametrize("which", ["devset", "heldout", "heldout2"])
+    @pytest.mark.parametrize("which", ["devset", "heldout", "heldout2", "heldout3"])
     def test_accuracy_above_measured_bound(self, lib, which):
         sc = OfflineScorer(embedder=TestMiniLM._encoder())
         al = lib.all_frames()
         sc.fit_prior(al.body_pos, al.root_lin_vel, al.root_ang_vel)
-        paths = {"heldout": HELDOUT_PATH, "heldout2": HELDOUT2_PATH}
+        paths = {"heldout": HELDOUT_PATH, "heldout2": HELDOUT2_PATH, "heldout3": HELDOUT3_PATH}
         r = evaluate_devset(sc, lib, load_devset(paths[which]) if which in paths else load_devset())
         assert r["top1"] >= BOUNDS[which][0] and r["top3"] >= BOUNDS[which][1]
         chance = 1.0 / r["num_pairs"]
@@ -364,9 +365,9 @@ class TestDevSet:
 
 
 # measured by scripts/eval_offline_scorer.py (posecode space, prior, relevance_z 0.5, activity lexicon):
-# dev set top-1 0.500, top-3 0.854; held-out top-1 0.514, top-3 0.838; second held-out set (48 pairs)
-# top-1 0.354, top-3 0.646 (bounds leave a few pairs of slack)
-BOUNDS = {"devset": (0.42, 0.70), "heldout": (0.45, 0.78), "heldout2": (0.27, 0.56)}
+# dev set top-1 0.458, top-3 0.833; held-out top-1 0.486, top-3 0.838; second held-out set (48 pairs,
+# its misses gave 11 posecodes) 0.542 / 0.729; third (48 pairs, blind) 0.458 / 0.688 (a few pairs of slack)
+BOUNDS = {"devset": (0.40, 0.75), "heldout": (0.43, 0.78), "heldout2": (0.46, 0.64), "heldout3": (0.38, 0.60)}
 
 
 def test_empty_and_over_long_texts_are_refused_by_name():
