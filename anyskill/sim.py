@@ -85,11 +85,15 @@ def model_dof_names(builder_or_model, spec: HumanoidSpec) -> list[str | None]:
     axes = np.asarray(_to_numpy(builder_or_model.joint_axis)).reshape(-1, 3)
     names: list[str | None] = []
     for j in range(len(joint_child)):
-        end = qd_start[j + 1] if j + 1 < len(qd_start) else len(axes)
         body = _leaf(labels[joint_child[j]])
-        for d in range(qd_start[j], end):
+        for d in _joint_span(qd_start, j, len(axes)):
             names.append(by_body_axis.get((body, tuple(np.round(axes[d], 6)))))
     return names
+
+
+def _joint_span(starts, j: int, total: int) -> range:
+    """Coordinate (or DOF) indices of joint ``j`` from the per-joint ``starts``; ``total`` ends the last."""
+    return range(int(starts[j]), int(starts[j + 1]) if j + 1 < len(starts) else int(total))
 
 
 def _to_numpy(x):
@@ -203,9 +207,8 @@ class HumanoidSim:
         q_start = list(world.joint_q_start)
         qd_to_q = {}
         for j in range(world.joint_count):
-            end = qd_start[j + 1] if j + 1 < world.joint_count else world.joint_dof_count
             extra = (q_start[j] - qd_start[j])
-            for d in range(qd_start[j], end):
+            for d in _joint_span(qd_start, j, world.joint_dof_count):
                 qd_to_q[d] = d + extra
         self.dof_qd_index_np = np.array(self._hinge_qd, dtype=np.int32)
         self.dof_q_index_np = np.array([qd_to_q[d] for d in self._hinge_qd], dtype=np.int32)
@@ -225,10 +228,8 @@ class HumanoidSim:
         q_cols: list[int] = []
         qd_cols: list[int] = []
         for j in range(humanoid_joints, world.joint_count):
-            q_end = q_start[j + 1] if j + 1 < world.joint_count else world.joint_coord_count
-            qd_end = qd_start[j + 1] if j + 1 < world.joint_count else world.joint_dof_count
-            q_cols += range(q_start[j], q_end)
-            qd_cols += range(qd_start[j], qd_end)
+            q_cols += _joint_span(q_start, j, world.joint_coord_count)
+            qd_cols += _joint_span(qd_start, j, world.joint_dof_count)
         q0 = np.asarray(world.joint_q, dtype=np.float32)
         qd0 = np.asarray(world.joint_qd, dtype=np.float32)
         dev = self.device

@@ -151,13 +151,17 @@ def _arm_forward(q: PoseQuantities, side: str) -> Tensor:
     return reach * level * _gt(q.elbow[:, k], 140 * DEG, 8 * DEG)
 
 
+def _other(side: str) -> str:
+    return "left" if side == "right" else "right"
+
+
 def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
-    other = "left" if side == "right" else "right"
+    other = _other(side)
     return _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.22, 0.04) * _lt(_z(q, f"{other}_foot"), 0.16, 0.04)
 
 
 def _kick(q: PoseQuantities, side: str) -> Tensor:
-    other = "left" if side == "right" else "right"
+    other = _other(side)
     high = _gt(_z(q, f"{side}_foot"), 0.55, 0.06)  # a foot this high is a kick, whatever its direction
     return high * _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.3, 0.05)
 
@@ -300,10 +304,6 @@ def _elbow_at_shoulder(q: PoseQuantities, side: str) -> Tensor:
     k = R if side == "right" else L
     level = _lt((_z(q, f"{side}_lower_arm") - _z(q, f"{side}_upper_arm")).abs(), 0.08, 0.03)
     return level * _lt(q.elbow[:, k], 100 * DEG, 8 * DEG)
-
-
-def _other(side: str) -> str:
-    return "left" if side == "right" else "right"
 
 
 def _one_arm_out(q: PoseQuantities, side: str) -> Tensor:
