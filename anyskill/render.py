@@ -147,6 +147,8 @@ class BatchRenderer:
         else:
             self.target_body = sim.scene_body(self.camera.target_body)
         self._build_template(sim.model)
+        # one world's bodies in their authored pose: what render_poses draws for bodies it is not given
+        self._authored_body_q = torch.as_tensor(sim.model.body_q.numpy()[: sim.bodies_per_world], device=self.torch_device)
         self._buffers: dict[str, wp.array] | None = None
         self.hit_shape: torch.Tensor | None = None
         self.camera_pose: torch.Tensor | None = None
@@ -303,8 +305,7 @@ class BatchRenderer:
         if order == "canonical":
             with_scene = body_q.shape[1] > humanoid or not len(scene)
             shape_count = self.shape_count if with_scene else self.humanoid_shape_count
-            initial = torch.as_tensor(self.sim.model.body_q.numpy()[: self.sim.bodies_per_world], device=self.torch_device)
-            full = initial[None].repeat(body_q.shape[0], 1, 1)  # bodies not given: their authored pose
+            full = self._authored_body_q[None].repeat(body_q.shape[0], 1, 1)  # bodies not given: their authored pose
             index = np.concatenate((self.body_index_np, scene))[: body_q.shape[1]]
             full[:, torch.as_tensor(index, device=self.torch_device)] = body_q
             body_q = full

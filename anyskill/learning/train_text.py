@@ -228,8 +228,8 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
     real_scorer = hlc_env.scorer
     warm = min(projection_warmup, iterations)
-    # with a scene the projection reads the object too: the HLC's observation, not the humanoid's
-    inputs = (lambda env: hlc_env.get_observations()["policy"]) if getattr(hlc_env, "scene_object", None) is not None else None
+    # the projection reads what the policy sees: the HLC's observation (with a scene, the object's too)
+    inputs = lambda env: hlc_env.get_observations()["policy"]  # noqa: E731
     collector = CollectingScorer(real_scorer, inputs=inputs)
     hlc_env.scorer = collector
     runner.learn(warm, init_at_random_ep_len=True)
