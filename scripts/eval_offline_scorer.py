@@ -1,6 +1,6 @@
 """Evaluate the offline text-vs-humanoid scorer (issue 4) and print one JSON object.
 
-    python scripts/eval_offline_scorer.py [--space posecode|embedding] [--no-prior] [--no-activities] [--speed] [--verbose]
+    python scripts/eval_offline_scorer.py [--space posecode|embedding] [--prior] [--no-activities] [--speed] [--verbose]
 
 * dev set (``anyskill/data/pose_text_devset.json``): for each (clip, frame), the rank of its own
   instruction among all instructions of the set: top-1 / top-3 accuracy, mean rank, and
@@ -8,9 +8,9 @@
 * held-out pairs (``anyskill/data/pose_text_heldout.json``, written independently and never used
   for tuning) ranked the same way, and the combined set (every instruction of both, so more
   distractors);
-* a second and a third held-out set (``pose_text_heldout2.json``, ``pose_text_heldout3.json``, 48
-  pairs each, written by someone who never read the captioner's phrases or the activity lexicon;
-  the second was scored blind once, then used to add posecodes), ranked the same way;
+* a second, third and fourth held-out set (``pose_text_heldout{2,3,4}.json``, 48 pairs each, written
+  by someone who never read the captioner's phrases or the activity lexicon; the second and third
+  were later tuned on, the fourth only scored), ranked the same way;
 * paraphrases: for each pair of same-meaning texts, the Spearman correlation of their scores
   over every ``frame_stride``-th frame of the listed clips, and the overlap of their top-k frames;
   control pairs (different meanings) give the level to compare against;
@@ -34,7 +34,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
 
 from anyskill.motion import MotionLib  # noqa: E402
-from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT3_PATH, HELDOUT_PATH, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
+from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT3_PATH, HELDOUT4_PATH, HELDOUT_PATH, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
 
 
 def _spearman(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -103,7 +103,8 @@ def matched_activity(scorer: OfflineScorer, text: str) -> str | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--space", choices=OfflineScorer.SPACES, default="posecode")
-    ap.add_argument("--no-prior", action="store_true", help="do not subtract the mean activation over all clip frames")
+    ap.add_argument("--prior", action="store_true",
+                    help="subtract the mean activation over all clip frames (train-text's scorer does not)")
     ap.add_argument("--no-activities", action="store_true", help="score without the activity lexicon")
     ap.add_argument("--speed", action="store_true", help="also time N=4096 worlds on the CPU")
     ap.add_argument("--verbose", action="store_true", help="list the dev-set misses and each paraphrase pair")
@@ -113,7 +114,7 @@ def main() -> None:
     scorer = OfflineScorer(space=args.space, **({"activities": None} if args.no_activities else {}))
     load_s = time.perf_counter() - t0
     plain = scorer if args.no_activities else OfflineScorer(space=args.space, embedder=scorer.embedder, activities=None)
-    if not args.no_prior:
+    if args.prior:
         al = lib.all_frames()
         for sc in (scorer,) if plain is scorer else (scorer, plain):
             sc.fit_prior(al.body_pos, al.root_lin_vel, al.root_ang_vel)
@@ -123,6 +124,7 @@ def main() -> None:
     new = evaluate_devset(scorer, lib, heldout)
     new2 = evaluate_devset(scorer, lib, load_devset(HELDOUT2_PATH))
     new3 = evaluate_devset(scorer, lib, load_devset(HELDOUT3_PATH))
+    new4 = evaluate_devset(scorer, lib, load_devset(HELDOUT4_PATH))
     both = evaluate_devset(scorer, lib, dict(pairs=devset["pairs"] + heldout["pairs"]))
     para = paraphrase_check(scorer, lib, devset["paraphrases"])
     without, activity_pairs = {}, []
@@ -138,13 +140,13 @@ def main() -> None:
                                            rank=rank_with.get(p["instruction"], 1),
                                            rank_without_activities=rank_without.get(p["instruction"], 1)))
     if not args.verbose:
-        for r in (dev, new, new2, new3, both):
+        for r in (dev, new, new2, new3, new4, both):
             r.pop("misses")
         para.pop("paraphrases")
         para.pop("controls")
-    report = dict(space=args.space, prior=not args.no_prior, num_phrases=scorer.captioner.num_phrases,
+    report = dict(space=args.space, prior=args.prior, num_phrases=scorer.captioner.num_phrases,
                   num_activities=len(scorer.activities), feature_dim=scorer.dim, scorer_load_s=round(load_s, 2),
-                  devset=dev, heldout=new, heldout2=new2, heldout3=new3, combined=both, without_activities=without, activity_pairs=activity_pairs,
+                  devset=dev, heldout=new, heldout2=new2, heldout3=new3, heldout4=new4, combined=both, without_activities=without, activity_pairs=activity_pairs,
                   paraphrase=para)  # fmt: skip
     if args.speed:
         report["speed"] = speed(scorer, lib)

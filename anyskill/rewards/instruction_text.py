@@ -10,11 +10,16 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions"]
+__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions", "named_vertical"]
 
 OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
 _DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
                     "backward": {"backward", "backwards", "back"}}  # fmt: skip
+_VERTICAL_WORDS = {"up": {"up", "upward", "upwards", "overhead", "above", "high", "higher", "sky", "ceiling", "raise",
+                          "raised", "raising", "lift", "lifted", "lifting"},
+                   "down": {"down", "downward", "downwards", "floor", "ground", "low", "lower", "lowered"}}  # fmt: skip
+_OFF_THE_GROUND = re.compile(r"\boff the (ground|floor)\b")
+_UP_COMPOUND = re.compile(r"\b[a-z]+-(up|down)s?\b")  # "push-up", "sit-ups", "touch-down": nouns, not directions
 _PUNCT = re.compile(r"[,;:.!?]")  # always a clause boundary
 _LINK = re.compile(r"\b(and|or|while|then|with|whilst)\b")  # a boundary unless a single word follows
 
@@ -63,3 +68,12 @@ def named_directions(text: str) -> list[str]:
             if w in ws and not (w == "back" and i > 0 and words[i - 1] in {"your", "the", "his", "her", "my", "a"}):
                 named.add(d)
     return [d for d in named if OPPOSITE[d] not in named]
+
+
+def named_vertical(text: str) -> str | None:  # (the opposite of "up" is "down")
+    """"up" or "down" where the text names one and not the other ("hands up", "sit down"; "off the
+    ground" is up; "push-up" names none), else None. Sentence encoders put "hands up" next to "hands on
+    the ground"."""
+    words = set(_words(_OFF_THE_GROUND.sub(" up ", _UP_COMPOUND.sub(" ", text.lower()))))
+    named = [d for d, ws in _VERTICAL_WORDS.items() if words & ws]
+    return named[0] if len(named) == 1 else None

@@ -114,6 +114,7 @@ class Phrase:
     weight: float
     rule: Callable[[PoseQuantities], Tensor]
     direction: str | None = None  # "left" / "right" / "forward" / "backward", matched to the text's direction words
+    vertical: str | None = None  # "up" / "down" where height is the point of the pose, matched to the text's up / down words
 
 
 R, L = 0, 1  # side index in the (N, 2) quantities
@@ -162,12 +163,14 @@ def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
 
 def _kick(q: PoseQuantities, side: str) -> Tensor:
     other = _other(side)
+    k = R if side == "right" else L
     high = _gt(_z(q, f"{side}_foot"), 0.55, 0.06)  # a foot this high is a kick, whatever its direction
-    return high * _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.3, 0.05)
+    return high * _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.3, 0.05) * _gt(q.knee[:, k], 110 * DEG, 8 * DEG)
 
 
 def _knee_up(q: PoseQuantities, side: str) -> Tensor:
-    knee_high = _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.12, 0.04) * _lt(_z(q, f"{side}_foot"), 0.55, 0.06)
+    k = R if side == "right" else L
+    knee_high = _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.12, 0.04) * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
     return knee_high * _gt(q.pelvis_z, 0.6, 0.04)
 
 
@@ -358,23 +361,23 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("a person",), 0.15, lambda q: torch.ones_like(q.pelvis_z)),
         # arms
         Phrase(("raising both arms above the head", "both hands up high", "arms lifted overhead",
-                "both arms stretched straight up"), 1.5, both_up),
+                "both arms stretched straight up"), 1.5, both_up, vertical="up"),
         Phrase(("raising the right arm above the head", "right hand up high", "right arm stretched straight up"), 1.5,
-               lambda q: one_up(q, "right", "left"), direction="right"),
+               lambda q: one_up(q, "right", "left"), direction="right", vertical="up"),
         Phrase(("raising the left arm above the head", "left hand up high", "left arm stretched straight up"), 1.5,
-               lambda q: one_up(q, "left", "right"), direction="left"),
+               lambda q: one_up(q, "left", "right"), direction="left", vertical="up"),
         Phrase(("arms stretched out to the sides", "arms spread wide in a T pose", "arms held out horizontally"), 1.5,
                lambda q: _arm_out(q, "right") * _arm_out(q, "left")),
         Phrase(("reaching straight forward with the right arm", "right arm extended in front"), 1.0,
                lambda q: _arm_forward(q, "right"), direction="right"),
         Phrase(("reaching straight forward with the left arm", "left arm extended in front"), 1.0,
                lambda q: _arm_forward(q, "left"), direction="left"),
-        Phrase(("waving a hand in the air", "a hand raised above the shoulder"), 0.6, _hand_above_shoulder),
+        Phrase(("waving a hand in the air", "a hand raised above the shoulder"), 0.6, _hand_above_shoulder, vertical="up"),
         Phrase(("hands clasped together", "holding both hands together"), 0.8, _hands_together),
         Phrase(("fists raised near the face with the elbows bent", "guarding the face with both fists"), 0.8,
                _fists_up),
-        Phrase(("arms relaxed at the sides", "arms down by the sides"), 0.4, _arms_down),
-        Phrase(("hands touching the floor", "hands on the ground"), 1.0, lambda q: _lt(_hands_min_z(q), 0.15, 0.03)),
+        Phrase(("arms relaxed at the sides", "arms down by the sides"), 0.4, _arms_down, vertical="down"),
+        Phrase(("hands touching the floor", "hands on the ground"), 1.0, lambda q: _lt(_hands_min_z(q), 0.15, 0.03), vertical="down"),
         Phrase(("reaching forward with both arms", "both arms extended straight in front"), 1.2,
                lambda q: _arm_forward(q, "right") * _arm_forward(q, "left")),
         Phrase(("holding both hands together off to one side", "gripping something with both hands beside the body"),
@@ -386,28 +389,28 @@ def _default_phrases() -> list[Phrase]:
                  lambda q, s=s: _punch(q, s), direction=s) for s in ("right", "left")],
         Phrase(("a bent elbow raised to shoulder height", "an elbow lifted sideways"), 0.8, _either(_elbow_at_shoulder)),
         # legs
-        Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat),
-        Phrase(("kneeling on the floor", "on one or both knees"), 1.2, _kneel),
+        Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat, vertical="down"),
+        Phrase(("kneeling on the floor", "on one or both knees"), 1.2, _kneel, vertical="down"),
         Phrase(("sitting on the floor", "seated on the ground"), 1.5, _sit),
         Phrase(("jumping with both feet off the ground", "in the air mid-jump", "hopping up", "feet off the ground"),
-               1.5, _airborne),
+               1.5, _airborne, vertical="up"),
         # one-leg stance, named by the standing leg and, separately, by the raised foot (texts use either)
         Phrase(("standing on the left leg", "balancing on the left foot"), 1.0, lambda q: _foot_lifted(q, "right"),
                direction="left"),
         Phrase(("standing on the right leg", "balancing on the right foot"), 1.0, lambda q: _foot_lifted(q, "left"),
                direction="right"),
         Phrase(("lifting the right foot off the floor", "right leg raised"), 0.8, lambda q: _foot_lifted(q, "right"),
-               direction="right"),
+               direction="right", vertical="up"),
         Phrase(("lifting the left foot off the floor", "left leg raised"), 0.8, lambda q: _foot_lifted(q, "left"),
-               direction="left"),
+               direction="left", vertical="up"),
         Phrase(("kicking with the right leg", "right foot kicked up high"), 1.5, lambda q: _kick(q, "right"),
                direction="right"),
         Phrase(("kicking with the left leg", "left foot kicked up high"), 1.5, lambda q: _kick(q, "left"),
                direction="left"),
         Phrase(("lifting the right knee high", "right knee raised"), 1.0, lambda q: _knee_up(q, "right"),
-               direction="right"),
+               direction="right", vertical="up"),
         Phrase(("lifting the left knee high", "left knee raised"), 1.0, lambda q: _knee_up(q, "left"),
-               direction="left"),
+               direction="left", vertical="up"),
         Phrase(("standing with the feet wide apart", "legs spread apart"), 0.7,
                lambda q: _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05) * _upright(q)),
         Phrase(("lunging forward with the front knee bent", "a deep lunge"), 1.2, _lunge),
@@ -427,14 +430,14 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("leaning to the right side", "upper body tilted to the right"), 0.8, lambda q: _lean_side(q, "right"),
                direction="right"),
         Phrase(("standing up straight", "upright posture"), 0.4, lambda q: _upright(q) * _gt(q.pelvis_z, 0.78, 0.03)),
-        Phrase(("in a push-up position", "body held straight and level on the hands"), 1.5, _plank),
+        Phrase(("in a push-up position", "body held straight and level on the hands"), 1.5, _plank, vertical="down"),
         Phrase(("twisting the shoulders away from the hips", "rotating the upper body"), 0.8,
                lambda q: _gt(_twist(q), 35 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)),
         *[Phrase((f"twisting the upper body to the {s}", f"turning the shoulders to the {s}"), 0.8,
                  lambda q, s=s: _twist_to(q, s), direction=s) for s in ("right", "left")],
         # whole body
-        Phrase(("lying on the floor", "lying down flat on the ground"), 2.0, _lying),
-        Phrase(("on hands and knees", "on all fours", "crawling position"), 1.5, _on_all_fours),
+        Phrase(("lying on the floor", "lying down flat on the ground"), 2.0, _lying, vertical="down"),
+        Phrase(("on hands and knees", "on all fours", "crawling position"), 1.5, _on_all_fours, vertical="down"),
         Phrase(("upside down with the head below the hips", "inverted with the legs up"), 1.5,
                lambda q: _gt(q.pelvis_z - q.head_z, 0.2, 0.04)),
         Phrase(("supporting the body on the hands with the feet in the air", "a handstand"), 1.5, _on_hands_feet_up),
@@ -452,9 +455,9 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("turning to the right", "rotating to the right"), 0.7, lambda q: _lt(q.yaw_rate, -1.5, 0.25),
                direction="right"),
         Phrase(("spinning around quickly", "rotating fast in place"), 1.0, lambda q: _gt(q.yaw_rate.abs(), 3.0, 0.4)),
-        Phrase(("jumping upward", "taking off upward"), 1.0, lambda q: _gt(q.vel[:, 2], 0.9, 0.1)),
+        Phrase(("jumping upward", "taking off upward"), 1.0, lambda q: _gt(q.vel[:, 2], 0.9, 0.1), vertical="up"),
         Phrase(("moving low along the ground", "creeping forward low to the floor"), 1.0,
-               lambda q: _gt(_speed(q), 0.3, 0.06) * _lt(q.pelvis_z, 0.55, 0.04)),
+               lambda q: _gt(_speed(q), 0.3, 0.06) * _lt(q.pelvis_z, 0.55, 0.04), vertical="down"),
     ]
 
 
@@ -504,7 +507,7 @@ class PoseCaptioner:
     ``phrases``: canonical texts (P,) in activation-column order; ``phrase_texts``: all texts of
     each; ``weights``: (P,) float32, each phrase's weight in the agent feature (specific postures
     weigh more than generic ones such as "standing up straight"); ``directions``: (P,) direction
-    tags or None. ``body_names``: the body order of ``body_pos`` (default the asset's).
+    tags or None; ``verticals``: (P,) "up" / "down" tags or None. ``body_names``: the body order of ``body_pos`` (default the asset's).
     ``scene_object`` (an :class:`~anyskill.scene.SceneObject`): adds :func:`object_phrases` for its
     noun, computed from the object's current state in the simulator (so ``activations`` must be
     given that simulator's worlds, in order).
@@ -528,6 +531,7 @@ class PoseCaptioner:
         self.phrase_texts: list[tuple[str, ...]] = [tuple(p.texts) for p in self._phrases]
         self.weights = torch.tensor([p.weight for p in self._phrases], dtype=torch.float32)
         self.directions: list[str | None] = [p.direction for p in self._phrases]
+        self.verticals: list[str | None] = [p.vertical for p in self._phrases]
 
     @property
     def num_phrases(self) -> int:
