@@ -200,8 +200,9 @@ def _speed(q: PoseQuantities) -> Tensor:
 
 
 def _airborne(q: PoseQuantities) -> Tensor:
+    """Both feet up with the body upright: a jump, not legs thrown up from the floor."""
     low_foot = torch.minimum(_z(q, "right_foot"), _z(q, "left_foot"))
-    return _gt(low_foot, 0.24, 0.03) * _gt(q.pelvis_z, 0.6, 0.05)
+    return _gt(low_foot, 0.24, 0.03) * _gt(q.pelvis_z, 0.6, 0.05) * _lt(q.tilt, 50 * DEG, 6 * DEG)
 
 
 def _hands_min_z(q: PoseQuantities) -> Tensor:
@@ -455,7 +456,8 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("turning to the right", "rotating to the right"), 0.7, lambda q: _lt(q.yaw_rate, -1.5, 0.25),
                direction="right"),
         Phrase(("spinning around quickly", "rotating fast in place"), 1.0, lambda q: _gt(q.yaw_rate.abs(), 3.0, 0.4)),
-        Phrase(("jumping upward", "taking off upward"), 1.0, lambda q: _gt(q.vel[:, 2], 0.9, 0.1), vertical="up"),
+        Phrase(("jumping upward", "taking off upward"), 1.0,
+               lambda q: _gt(q.vel[:, 2], 0.9, 0.1) * _lt(q.tilt, 50 * DEG, 6 * DEG), vertical="up"),
         Phrase(("moving low along the ground", "creeping forward low to the floor"), 1.0,
                lambda q: _gt(_speed(q), 0.3, 0.06) * _lt(q.pelvis_z, 0.55, 0.04), vertical="down"),
     ]

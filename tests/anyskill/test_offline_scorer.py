@@ -225,6 +225,14 @@ class TestScorerInterface:
         assert _active(PoseCaptioner(), turned[None])[name] > 0.9 and _active(PoseCaptioner(), pos[None])[name] < 0.05
         assert _active(PoseCaptioner(), _yaw(pos, 0.8)[None])[name] < 0.05  # a whole-body turn is no twist
 
+    def test_a_jump_is_upright(self):
+        jump = _standing()
+        jump[:, 2] += 0.3  # the whole body 0.3 m up: both feet off the ground
+        assert _active(PoseCaptioner(), jump[None])["jumping with both feet off the ground"] > 0.9
+        hand = _arms_up()
+        hand[:, 2] = hand[:, 2].max() + 0.05 - hand[:, 2]  # a handstand has its feet up too, but is no jump
+        assert _active(PoseCaptioner(), hand[None])["jumping with both feet off the ground"] < 0.05
+
     def test_knee_up_is_bent_and_a_kick_is_straight(self):
         a = _active(PoseCaptioner(), _right_foot_up()[None])  # knee at hip height, shin hanging
         assert a["lifting the right knee high"] > 0.8 and a["kicking with the right leg"] < 0.1
