@@ -70,7 +70,7 @@ def named_directions(text: str) -> list[str]:
     return [d for d in named if OPPOSITE[d] not in named]
 
 
-def named_vertical(text: str) -> str | None:  # (the opposite of "up" is "down")
+def named_vertical(text: str) -> str | None:
     """"up" or "down" where the text names one and not the other ("hands up", "sit down"; "off the
     ground" is up; "push-up" names none), else None. Sentence encoders put "hands up" next to "hands on
     the ground"."""
