@@ -34,7 +34,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
 
 from anyskill.motion import MotionLib  # noqa: E402
-from anyskill.rewards.offline_scorer import HELDOUT2_PATH, HELDOUT3_PATH, HELDOUT4_PATH, HELDOUT_PATH, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
+from anyskill.rewards.offline_scorer import HELDOUT_PATH, HELDOUT_SETS, OfflineScorer, evaluate_devset, load_devset  # noqa: E402
 
 
 def _spearman(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -121,10 +121,8 @@ def main() -> None:
     devset = load_devset()
     heldout = load_devset(HELDOUT_PATH)
     dev = evaluate_devset(scorer, lib, devset)
-    new = evaluate_devset(scorer, lib, heldout)
-    new2 = evaluate_devset(scorer, lib, load_devset(HELDOUT2_PATH))
-    new3 = evaluate_devset(scorer, lib, load_devset(HELDOUT3_PATH))
-    new4 = evaluate_devset(scorer, lib, load_devset(HELDOUT4_PATH))
+    held = {name: evaluate_devset(scorer, lib, load_devset(path)) for name, path in HELDOUT_SETS.items()}
+    new = held["heldout"]
     both = evaluate_devset(scorer, lib, dict(pairs=devset["pairs"] + heldout["pairs"]))
     para = paraphrase_check(scorer, lib, devset["paraphrases"])
     without, activity_pairs = {}, []
@@ -140,13 +138,13 @@ def main() -> None:
                                            rank=rank_with.get(p["instruction"], 1),
                                            rank_without_activities=rank_without.get(p["instruction"], 1)))
     if not args.verbose:
-        for r in (dev, new, new2, new3, new4, both):
+        for r in (dev, *held.values(), both):
             r.pop("misses")
         para.pop("paraphrases")
         para.pop("controls")
     report = dict(space=args.space, prior=args.prior, num_phrases=scorer.captioner.num_phrases,
                   num_activities=len(scorer.activities), feature_dim=scorer.dim, scorer_load_s=round(load_s, 2),
-                  devset=dev, heldout=new, heldout2=new2, heldout3=new3, heldout4=new4, combined=both, without_activities=without, activity_pairs=activity_pairs,
+                  devset=dev, **held, combined=both, without_activities=without, activity_pairs=activity_pairs,
                   paraphrase=para)  # fmt: skip
     if args.speed:
         report["speed"] = speed(scorer, lib)

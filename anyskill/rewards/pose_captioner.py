@@ -146,7 +146,7 @@ def _arm_out(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _arm_forward(q: PoseQuantities, side: str) -> Tensor:
-    k = R if side == "right" else L
+    k = _side_index(side)
     reach = _gt(_x(q, f"{side}_hand") - _x(q, f"{side}_upper_arm"), 0.38, 0.04)
     level = _gt(_z(q, f"{side}_hand") - q.pelvis_z, 0.25, 0.05) * _lt(_z(q, f"{side}_hand") - q.head_z, HEAD_TOP, 0.05)
     return reach * level * _gt(q.elbow[:, k], 140 * DEG, 8 * DEG)
@@ -156,6 +156,11 @@ def _other(side: str) -> str:
     return "left" if side == "right" else "right"
 
 
+def _side_index(side: str) -> int:
+    """Column of ``side`` in the (N, 2) right/left quantities (elbow, knee)."""
+    return R if side == "right" else L
+
+
 def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
     other = _other(side)
     return _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.22, 0.04) * _lt(_z(q, f"{other}_foot"), 0.16, 0.04)
@@ -163,19 +168,24 @@ def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
 
 def _kick(q: PoseQuantities, side: str) -> Tensor:
     other = _other(side)
-    k = R if side == "right" else L
+    k = _side_index(side)
     high = _gt(_z(q, f"{side}_foot"), 0.55, 0.06)  # a foot this high is a kick, whatever its direction
     return high * _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.3, 0.05) * _gt(q.knee[:, k], 110 * DEG, 8 * DEG)
 
 
 def _knee_up(q: PoseQuantities, side: str) -> Tensor:
-    k = R if side == "right" else L
+    k = _side_index(side)
     knee_high = _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.12, 0.04) * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
     return knee_high * _gt(q.pelvis_z, 0.6, 0.04)
 
 
 def _upright(q: PoseQuantities) -> Tensor:
     return _lt(q.tilt, 25 * DEG, 5 * DEG)
+
+
+def _torso_up(q: PoseQuantities) -> Tensor:
+    """Pelvis-to-head within ~50 deg of vertical: seated or mid-jump, not lying or inverted."""
+    return _lt(q.tilt, 50 * DEG, 6 * DEG)
 
 
 def _squat(q: PoseQuantities) -> Tensor:
@@ -202,7 +212,7 @@ def _speed(q: PoseQuantities) -> Tensor:
 def _airborne(q: PoseQuantities) -> Tensor:
     """Both feet up with the body upright: a jump, not legs thrown up from the floor."""
     low_foot = torch.minimum(_z(q, "right_foot"), _z(q, "left_foot"))
-    return _gt(low_foot, 0.24, 0.03) * _gt(q.pelvis_z, 0.6, 0.05) * _lt(q.tilt, 50 * DEG, 6 * DEG)
+    return _gt(low_foot, 0.24, 0.03) * _gt(q.pelvis_z, 0.6, 0.05) * _torso_up(q)
 
 
 def _hands_min_z(q: PoseQuantities) -> Tensor:
@@ -243,7 +253,7 @@ def _kneel(q: PoseQuantities) -> Tensor:
 
 
 def _sit(q: PoseQuantities) -> Tensor:
-    return _lt(q.pelvis_z, 0.3, 0.04) * _lt(q.tilt, 50 * DEG, 6 * DEG) * _gt(q.head_z, 0.45, 0.04)
+    return _lt(q.pelvis_z, 0.3, 0.04) * _torso_up(q) * _gt(q.head_z, 0.45, 0.04)
 
 
 def _plank(q: PoseQuantities) -> Tensor:
@@ -305,7 +315,7 @@ def _arm_drawn_back(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _elbow_at_shoulder(q: PoseQuantities, side: str) -> Tensor:
-    k = R if side == "right" else L
+    k = _side_index(side)
     level = _lt((_z(q, f"{side}_lower_arm") - _z(q, f"{side}_upper_arm")).abs(), 0.08, 0.03)
     return level * _lt(q.elbow[:, k], 100 * DEG, 8 * DEG)
 
@@ -316,7 +326,7 @@ def _one_arm_out(q: PoseQuantities, side: str) -> Tensor:
 
 def _punch(q: PoseQuantities, side: str) -> Tensor:
     """One arm straight forward at shoulder height, the other elbow bent: a straight punch."""
-    k = L if side == "right" else R  # the other arm's index
+    k = _side_index(_other(side))  # the other arm's index
     level = _lt((_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm")).abs(), 0.15, 0.04)
     return _arm_forward(q, side) * level * _lt(q.elbow[:, k], 100 * DEG, 10 * DEG) * _upright(q)
 
@@ -336,7 +346,7 @@ def _leg_out_to_side(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _heel_behind(q: PoseQuantities, side: str) -> Tensor:
-    k = R if side == "right" else L
+    k = _side_index(side)
     behind = _lt(_x(q, f"{side}_foot") - _x(q, f"{side}_thigh"), -0.15, 0.04)
     raised = _gt(_z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot"), 0.25, 0.04)
     return behind * raised * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
@@ -457,7 +467,7 @@ def _default_phrases() -> list[Phrase]:
                direction="right"),
         Phrase(("spinning around quickly", "rotating fast in place"), 1.0, lambda q: _gt(q.yaw_rate.abs(), 3.0, 0.4)),
         Phrase(("jumping upward", "taking off upward"), 1.0,
-               lambda q: _gt(q.vel[:, 2], 0.9, 0.1) * _lt(q.tilt, 50 * DEG, 6 * DEG), vertical="up"),
+               lambda q: _gt(q.vel[:, 2], 0.9, 0.1) * _torso_up(q), vertical="up"),
         Phrase(("moving low along the ground", "creeping forward low to the floor"), 1.0,
                lambda q: _gt(_speed(q), 0.3, 0.06) * _lt(q.pelvis_z, 0.55, 0.04), vertical="down"),
     ]
@@ -480,7 +490,7 @@ def object_phrases(noun: str) -> list[Phrase]:
                lambda q: _lt(o(q).hand_dist, 0.08, 0.03)),
         Phrase((f"kicking the {n}", f"a foot touching the {n}"), 1.2, lambda q: _lt(o(q).foot_dist, 0.08, 0.03)),
         Phrase((f"sitting on the {n}", f"seated on the {n}"), 1.5,
-               lambda q: _lt(o(q).seat_dist, 0.04, 0.02) * _gt(q.pelvis_z, 0.3, 0.04) * _lt(q.tilt, 50 * DEG, 6 * DEG)),
+               lambda q: _lt(o(q).seat_dist, 0.04, 0.02) * _gt(q.pelvis_z, 0.3, 0.04) * _torso_up(q)),
         Phrase((f"standing on the {n}", f"climbing onto the {n}"), 1.2,
                lambda q: _lt(o(q).stand_dist, 0.04, 0.02) * _gt(feet_z(q), 0.3, 0.05)),
         Phrase((f"leaning against the {n}", f"resting the body on the {n}"), 1.0,
