@@ -21,7 +21,8 @@ _VERTICAL_WORDS = {"up": {"up", "upward", "upwards", "overhead", "above", "high"
 _OFF_THE_GROUND = re.compile(r"\boff the (ground|floor)\b")
 _UP_COMPOUND = re.compile(r"\b[a-z]+-(up|down)s?\b")  # "push-up", "sit-ups", "touch-down": nouns, not directions
 _PUNCT = re.compile(r"[,;:.!?]")  # always a clause boundary
-_LINK = re.compile(r"\b(and|or|while|then|with|whilst)\b")  # a boundary unless a single word follows
+_LINK = re.compile(r"\b(and|or|but|while|then|with|whilst|without)\b")  # a boundary unless a single word follows
+_NEGATION = {"not", "don't", "dont", "never", "no", "avoid"}  # a clause that starts so asks for nothing
 
 
 def check_instruction(text: str, count_tokens=None, context: int | None = None, model: str = "the text encoder") -> None:
@@ -40,17 +41,22 @@ def _words(text: str) -> list[str]:
 
 
 def split_clauses(text: str) -> list[str]:
-    """Clauses of an instruction: split at punctuation, at "with", "while", "then" and at "and" / "or",
-    except where what follows the word is a single word, which stays with the clause before it
-    ("hands and knees", "up and down", "a tennis smash with arm")."""
+    """Clauses of an instruction: split at punctuation, at "with", "while", "then", "but" and at
+    "and" / "or", except where what follows the word is a single word, which stays with the clause
+    before it ("hands and knees", "up and down", "a tennis smash with arm"). What a text rules out
+    is dropped: the clause after "without" ("shuffle sideways without turning") and clauses that
+    start with a negation ("..., don't bend your knees"); a sentence encoder would match them to
+    the very posecodes they exclude."""
     out = []
     for part in _PUNCT.split(text):
         pieces = _LINK.split(part)  # [clause, link word, clause, ...]
         merged: list[str] = []
         for i in range(0, len(pieces), 2):
             p = pieces[i].strip()
-            if merged and len(_words(p)) < 2:
-                merged[-1] = f"{merged[-1]} {pieces[i - 1]} {p}".strip()
+            if i > 0 and pieces[i - 1] == "without" or (p.lower().split() or [""])[0] in _NEGATION:
+                merged.append("")  # ruled out; a single word after it stays out too
+            elif merged and len(_words(p)) < 2:
+                merged[-1] = f"{merged[-1]} {pieces[i - 1]} {p}".strip() if merged[-1] else ""
             else:
                 merged.append(p)
         out += [m for m in merged if _words(m)]

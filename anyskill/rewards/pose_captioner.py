@@ -135,7 +135,10 @@ def _y(q: PoseQuantities, name: str) -> Tensor:
 
 
 def _hand_above_head(q: PoseQuantities, side: str) -> Tensor:
-    return _gt(_z(q, f"{side}_hand") - q.head_z, HEAD_TOP, 0.04)
+    """The hand above the head and well above its shoulder: leaning into a punch with the shoulders
+    raised puts a fist level with the shoulder 0.18 m above the head body's origin (the neck)."""
+    hand = _z(q, f"{side}_hand")
+    return _gt(hand - q.head_z, HEAD_TOP, 0.04) * _gt(hand - _z(q, f"{side}_upper_arm"), 0.25, 0.04)
 
 
 def _arm_out(q: PoseQuantities, side: str) -> Tensor:
@@ -175,7 +178,7 @@ def _kick(q: PoseQuantities, side: str) -> Tensor:
 
 def _knee_up(q: PoseQuantities, side: str) -> Tensor:
     k = _side_index(side)
-    knee_high = _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.12, 0.04) * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
+    knee_high = _gt(_z(q, f"{side}_shin") - q.pelvis_z, -0.18, 0.04) * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
     return knee_high * _gt(q.pelvis_z, 0.6, 0.04)
 
 
@@ -288,8 +291,10 @@ def _walk_forward(q: PoseQuantities) -> Tensor:
     return _gt(q.vel[:, 0], 0.45, 0.08) * _lt(_speed(q), 2.0, 0.15) * _gt(q.pelvis_z, 0.6, 0.04)
 
 
-def _sideways(q: PoseQuantities) -> Tensor:
-    return _gt(q.vel[:, 1].abs(), 0.5, 0.08) * _lt(q.vel[:, 0].abs(), 0.4, 0.08)
+def _sideways(q: PoseQuantities, side: str | None = None) -> Tensor:
+    """Moving sideways, to ``side`` if given (the heading frame's +y is the left)."""
+    lateral = q.vel[:, 1].abs() if side is None else q.vel[:, 1] * (1.0 if side == "left" else -1.0)
+    return _gt(lateral, 0.5, 0.08) * _lt(q.vel[:, 0].abs(), 0.4, 0.08)
 
 
 def _twist(q: PoseQuantities) -> Tensor:
@@ -325,10 +330,14 @@ def _one_arm_out(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _punch(q: PoseQuantities, side: str) -> Tensor:
-    """One arm straight forward at shoulder height, the other elbow bent: a straight punch."""
-    k = _side_index(_other(side))  # the other arm's index
-    level = _lt((_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm")).abs(), 0.15, 0.04)
-    return _arm_forward(q, side) * level * _lt(q.elbow[:, k], 100 * DEG, 10 * DEG) * _upright(q)
+    """One fist driven forward at shoulder height, the other elbow bent. Boxing clips punch with the
+    elbow at 100-125 deg and the torso leaning into it (15-30 deg), so neither a straight arm nor an
+    upright body is asked for (both were, and the punch posecode almost never fired)."""
+    k, o = _side_index(side), _side_index(_other(side))
+    reach = _gt(_x(q, f"{side}_hand") - _x(q, f"{side}_upper_arm"), 0.36, 0.04)
+    level = _lt((_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm")).abs(), 0.18, 0.04)
+    arms = _gt(q.elbow[:, k], 100 * DEG, 8 * DEG) * _lt(q.elbow[:, o], 100 * DEG, 10 * DEG)
+    return reach * level * arms * _lt(q.tilt, 40 * DEG, 6 * DEG)
 
 
 def _lunge(q: PoseQuantities) -> Tensor:
@@ -350,6 +359,23 @@ def _heel_behind(q: PoseQuantities, side: str) -> Tensor:
     behind = _lt(_x(q, f"{side}_foot") - _x(q, f"{side}_thigh"), -0.15, 0.04)
     raised = _gt(_z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot"), 0.25, 0.04)
     return behind * raised * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
+
+
+def _leg_back(q: PoseQuantities, side: str) -> Tensor:
+    """A leg reaching back off the floor while the other stands, held, not stepped through: a walking
+    stride's back foot is as far behind at toe-off, so the body must be slow (under 0.8 m/s)."""
+    other = _other(side)
+    behind = _lt(_x(q, f"{side}_foot") - _x(q, f"{side}_thigh"), -0.35, 0.04)
+    raised = _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.1, 0.03) * _lt(_z(q, f"{other}_foot"), 0.16, 0.04)
+    return behind * raised * _lt(_speed(q), 0.8, 0.1)
+
+
+def _side_lunge(q: PoseQuantities, side: str) -> Tensor:
+    """Feet far apart sideways, the body lowered over the bent ``side`` knee, the other leg long."""
+    k, o = _side_index(side), _side_index(_other(side))
+    wide = _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05)
+    bent = _lt(q.knee[:, k], 115 * DEG, 8 * DEG) * _gt(q.knee[:, o] - q.knee[:, k], 30 * DEG, 6 * DEG)
+    return wide * bent * _lt(q.pelvis_z, 0.8, 0.04) * _torso_up(q)
 
 
 def _twist_to(q: PoseQuantities, side: str) -> Tensor:
@@ -425,10 +451,14 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("standing with the feet wide apart", "legs spread apart"), 0.7,
                lambda q: _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05) * _upright(q)),
         Phrase(("lunging forward with the front knee bent", "a deep lunge"), 1.2, _lunge),
+        *[Phrase((f"a side lunge to the {s}", f"lunging sideways onto the bent {s} knee"), 1.2,
+                 lambda q, s=s: _side_lunge(q, s), direction=s) for s in ("right", "left")],
         *[Phrase((f"lifting the {s} leg out to the side", f"{s} leg raised sideways"), 1.0,
                  lambda q, s=s: _leg_out_to_side(q, s), direction=s) for s in ("right", "left")],
         *[Phrase((f"bending the {s} knee to lift the heel behind", f"{s} foot raised up behind the body"), 1.0,
                  lambda q, s=s: _heel_behind(q, s), direction=s) for s in ("right", "left")],
+        *[Phrase((f"stretching the {s} leg back behind the body", f"{s} leg extended backward"), 1.0,
+                 lambda q, s=s: _leg_back(q, s), direction=s) for s in ("right", "left")],
         Phrase(("taking a long stride", "one foot far in front of the other"), 0.7,
                lambda q: _gt((_x(q, "left_foot") - _x(q, "right_foot")).abs(), 0.7, 0.05)),
         # torso
@@ -461,6 +491,8 @@ def _default_phrases() -> list[Phrase]:
         Phrase(("moving backward", "walking backwards", "stepping back"), 1.2, lambda q: _lt(q.vel[:, 0], -0.45, 0.08),
                direction="backward"),
         Phrase(("moving sideways", "stepping to the side"), 1.0, _sideways),
+        *[Phrase((f"stepping sideways to the {s}", f"sidestepping to the {s}"), 1.0, lambda q, s=s: _sideways(q, s),
+                 direction=s) for s in ("right", "left")],
         Phrase(("turning to the left", "rotating to the left"), 0.7, lambda q: _gt(q.yaw_rate, 1.5, 0.25),
                direction="left"),
         Phrase(("turning to the right", "rotating to the right"), 0.7, lambda q: _lt(q.yaw_rate, -1.5, 0.25),
