@@ -22,7 +22,7 @@ _OFF_THE_GROUND = re.compile(r"\boff the (ground|floor)\b")
 _UP_COMPOUND = re.compile(r"\b[a-z]+-(up|down)s?\b")  # "push-up", "sit-ups", "touch-down": nouns, not directions
 _PUNCT = re.compile(r"[,;:.!?]")  # always a clause boundary
 _LINK = re.compile(r"\b(and|or|but|while|then|with|whilst|without)\b")  # a boundary unless a single word follows
-_NEGATION = {"not", "don't", "dont", "never", "no", "avoid"}  # a clause that starts so asks for nothing
+_NEGATION = {"not", "don't", "dont", "never", "no", "avoid", "without"}  # a clause that starts so asks for nothing
 
 
 def check_instruction(text: str, count_tokens=None, context: int | None = None, model: str = "the text encoder") -> None:
@@ -53,7 +53,8 @@ def split_clauses(text: str) -> list[str]:
         merged: list[str] = []
         for i in range(0, len(pieces), 2):
             p = pieces[i].strip()
-            if i > 0 and pieces[i - 1] == "without" or (p.lower().split() or [""])[0] in _NEGATION:
+            first = (p.lower().replace("\u2019", "'").split() or [""])[0]
+            if (i > 0 and pieces[i - 1] == "without") or first in _NEGATION:
                 merged.append("")  # ruled out; a single word after it stays out too
             elif merged and len(_words(p)) < 2:
                 merged[-1] = f"{merged[-1]} {pieces[i - 1]} {p}".strip() if merged[-1] else ""

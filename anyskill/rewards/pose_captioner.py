@@ -135,10 +135,10 @@ def _y(q: PoseQuantities, name: str) -> Tensor:
 
 
 def _hand_above_head(q: PoseQuantities, side: str) -> Tensor:
-    """The hand above the head and well above its shoulder: leaning into a punch with the shoulders
-    raised puts a fist level with the shoulder 0.18 m above the head body's origin (the neck)."""
+    """The hand above the head and above its shoulder: leaning into a punch with the shoulders raised
+    puts a fist level with the shoulder 0.18 m above the head body's origin (the neck)."""
     hand = _z(q, f"{side}_hand")
-    return _gt(hand - q.head_z, HEAD_TOP, 0.04) * _gt(hand - _z(q, f"{side}_upper_arm"), 0.25, 0.04)
+    return _gt(hand - q.head_z, HEAD_TOP, 0.04) * _gt(hand - _z(q, f"{side}_upper_arm"), 0.15, 0.04)
 
 
 def _arm_out(q: PoseQuantities, side: str) -> Tensor:
