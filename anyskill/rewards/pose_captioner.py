@@ -164,9 +164,18 @@ def _side_index(side: str) -> int:
     return R if side == "right" else L
 
 
+def _slow(q: PoseQuantities) -> Tensor:
+    """Under 0.6 m/s: a pose held, not a stride (no velocity given counts as slow)."""
+    return _lt(_speed(q), 0.6, 0.1)
+
+
 def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
+    """One foot off the floor while the other stands: 0.22 m up, or 0.1 m while slow. People balancing
+    on one leg in the clips hold the free foot only 0.1-0.2 m up; a walking swing foot is as high."""
     other = _other(side)
-    return _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.22, 0.04) * _lt(_z(q, f"{other}_foot"), 0.16, 0.04)
+    up = _z(q, f"{side}_foot") - _z(q, f"{other}_foot")
+    lifted = torch.maximum(_gt(up, 0.22, 0.04), _gt(up, 0.1, 0.03) * _slow(q))
+    return lifted * _lt(_z(q, f"{other}_foot"), 0.16, 0.04)
 
 
 def _kick(q: PoseQuantities, side: str) -> Tensor:
@@ -345,7 +354,7 @@ def _lunge(q: PoseQuantities) -> Tensor:
     front_right = _x(q, "right_foot") > _x(q, "left_foot")
     front_knee = torch.where(front_right, q.knee[:, R], q.knee[:, L])
     apart = _gt((_x(q, "left_foot") - _x(q, "right_foot")).abs(), 0.6, 0.05)
-    return apart * _lt(front_knee, 125 * DEG, 8 * DEG) * _lt(q.pelvis_z, 0.8, 0.04) * _gt(q.pelvis_z, 0.35, 0.04)
+    return apart * _lt(front_knee, 135 * DEG, 8 * DEG) * _lt(q.pelvis_z, 0.8, 0.04) * _gt(q.pelvis_z, 0.35, 0.04)
 
 
 def _leg_out_to_side(q: PoseQuantities, side: str) -> Tensor:
@@ -357,8 +366,10 @@ def _leg_out_to_side(q: PoseQuantities, side: str) -> Tensor:
 def _heel_behind(q: PoseQuantities, side: str) -> Tensor:
     k = _side_index(side)
     behind = _lt(_x(q, f"{side}_foot") - _x(q, f"{side}_thigh"), -0.15, 0.04)
-    raised = _gt(_z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot"), 0.25, 0.04)
-    return behind * raised * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
+    up = _z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot")
+    high = _gt(up, 0.25, 0.04) * _lt(q.knee[:, k], 110 * DEG, 8 * DEG)
+    held = _gt(up, 0.12, 0.03) * _lt(q.knee[:, k], 125 * DEG, 8 * DEG) * _slow(q)  # a held pose lifts it less
+    return behind * torch.maximum(high, held)
 
 
 def _leg_back(q: PoseQuantities, side: str) -> Tensor:

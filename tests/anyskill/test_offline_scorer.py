@@ -250,6 +250,14 @@ class TestScorerInterface:
         a = _active(PoseCaptioner(), kick[None])
         assert a["kicking with the right leg"] > 0.9 and a["lifting the right knee high"] < 0.1
 
+    def test_a_foot_held_a_little_up_is_a_one_leg_stance_only_when_slow(self):
+        pos = _standing()
+        pos[BODY_NAMES.index("right_foot"), 2] += 0.14  # the free foot 0.14 m up, as people balancing hold it
+        cap = PoseCaptioner()
+        assert _active(cap, pos[None])["standing on the left leg"] > 0.65
+        walking = _active(cap, pos[None], torch.tensor([[1.4, 0.0, 0.0]]), torch.zeros(1, 3))
+        assert walking["standing on the left leg"] < 0.15  # mid-stride the swing foot is as high
+
     def test_a_leg_held_back_is_no_walking_stride(self):
         pos = _standing()  # on the left leg, the right leg stretched back, its foot 0.25 m up
         pos[BODY_NAMES.index("right_shin")] = torch.tensor([-0.2, -0.085, 0.55])
