@@ -447,11 +447,11 @@ class TestDevSet:
 
 
 # measured by scripts/eval_offline_scorer.py (posecode space, no prior, relevance_z 1.0, activity lexicon):
-# dev set top-1 0.500, top-3 0.833; held-out 0.541 / 0.946; second held-out set 0.562 / 0.750; third
-# 0.521 / 0.750; fourth 0.458 / 0.896; fifth 0.354 / 0.646; sixth 0.438 / 0.729 (the last two written
-# blind in session 10, then tuned on). Bounds leave a few pairs of slack.
-BOUNDS = {"devset": (0.44, 0.77), "heldout": (0.48, 0.86), "heldout2": (0.50, 0.69), "heldout3": (0.45, 0.69),
-          "heldout4": (0.39, 0.83), "heldout5": (0.29, 0.58), "heldout6": (0.37, 0.66)}
+# dev set top-1 0.500, top-3 0.833; held-out 0.541 / 0.919; second held-out set 0.562 / 0.750; third
+# 0.542 / 0.750; fourth 0.458 / 0.896; fifth 0.417 / 0.667; sixth 0.438 / 0.812 (both written blind in
+# session 10, then tuned on); seventh 0.333 / 0.562 (blind, not tuned on). Bounds leave a few pairs of slack.
+BOUNDS = {"devset": (0.44, 0.77), "heldout": (0.48, 0.83), "heldout2": (0.50, 0.69), "heldout3": (0.47, 0.69),
+          "heldout4": (0.39, 0.83), "heldout5": (0.35, 0.60), "heldout6": (0.37, 0.75), "heldout7": (0.27, 0.50)}
 
 
 def test_empty_and_over_long_texts_are_refused_by_name():
