@@ -8,9 +8,9 @@
 * held-out pairs (``anyskill/data/pose_text_heldout.json``, written independently and never used
   for tuning) ranked the same way, and the combined set (every instruction of both, so more
   distractors);
-* held-out sets 2-6 (``pose_text_heldout{2..6}.json``, 48 pairs each, each written blind by someone
-  who never read the captioner's phrases or the activity lexicon, scored once blind and tuned on
-  after that), ranked the same way;
+* held-out sets 2-7 (``pose_text_heldout{2..7}.json``, 48 pairs each, each written blind by someone
+  who never read the captioner's phrases or the activity lexicon; sets 2-6 were tuned on after their
+  blind scoring, set 7 was not), ranked the same way;
 * paraphrases: for each pair of same-meaning texts, the Spearman correlation of their scores
   over every ``frame_stride``-th frame of the listed clips, and the overlap of their top-k frames;
   control pairs (different meanings) give the level to compare against;
