@@ -164,9 +164,9 @@ def _side_index(side: str) -> int:
     return R if side == "right" else L
 
 
-def _slow(q: PoseQuantities) -> Tensor:
-    """Under 0.6 m/s: a pose held, not a stride (no velocity given counts as slow)."""
-    return _lt(_speed(q), 0.6, 0.1)
+def _slow(q: PoseQuantities, below: float = 0.6) -> Tensor:
+    """Under ``below`` m/s: a pose held, not a stride (no velocity given counts as slow)."""
+    return _lt(_speed(q), below, 0.1)
 
 
 def _foot_lifted(q: PoseQuantities, side: str) -> Tensor:
@@ -378,15 +378,19 @@ def _leg_back(q: PoseQuantities, side: str) -> Tensor:
     other = _other(side)
     behind = _lt(_x(q, f"{side}_foot") - _x(q, f"{side}_thigh"), -0.35, 0.04)
     raised = _gt(_z(q, f"{side}_foot") - _z(q, f"{other}_foot"), 0.1, 0.03) * _lt(_z(q, f"{other}_foot"), 0.16, 0.04)
-    return behind * raised * _lt(_speed(q), 0.8, 0.1)
+    return behind * raised * _slow(q, 0.8)
+
+
+def _feet_wide(q: PoseQuantities) -> Tensor:
+    """The feet more than 0.6 m apart sideways."""
+    return _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05)
 
 
 def _side_lunge(q: PoseQuantities, side: str) -> Tensor:
     """Feet far apart sideways, the body lowered over the bent ``side`` knee, the other leg long."""
     k, o = _side_index(side), _side_index(_other(side))
-    wide = _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05)
     bent = _lt(q.knee[:, k], 115 * DEG, 8 * DEG) * _gt(q.knee[:, o] - q.knee[:, k], 30 * DEG, 6 * DEG)
-    return wide * bent * _lt(q.pelvis_z, 0.8, 0.04) * _torso_up(q)
+    return _feet_wide(q) * bent * _lt(q.pelvis_z, 0.8, 0.04) * _torso_up(q)
 
 
 def _twist_to(q: PoseQuantities, side: str) -> Tensor:
@@ -459,8 +463,7 @@ def _default_phrases() -> list[Phrase]:
                direction="right", vertical="up"),
         Phrase(("lifting the left knee high", "left knee raised"), 1.0, lambda q: _knee_up(q, "left"),
                direction="left", vertical="up"),
-        Phrase(("standing with the feet wide apart", "legs spread apart"), 0.7,
-               lambda q: _gt((_y(q, "left_foot") - _y(q, "right_foot")).abs(), 0.6, 0.05) * _upright(q)),
+        Phrase(("standing with the feet wide apart", "legs spread apart"), 0.7, lambda q: _feet_wide(q) * _upright(q)),
         Phrase(("lunging forward with the front knee bent", "a deep lunge"), 1.2, _lunge),
         *[Phrase((f"a side lunge to the {s}", f"lunging sideways onto the bent {s} knee"), 1.2,
                  lambda q, s=s: _side_lunge(q, s), direction=s) for s in ("right", "left")],
