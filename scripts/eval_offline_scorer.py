@@ -1,6 +1,7 @@
 """Evaluate the offline text-vs-humanoid scorer (issue 4) and print one JSON object.
 
-    python scripts/eval_offline_scorer.py [--space posecode|embedding] [--prior] [--no-activities] [--speed] [--verbose]
+    python scripts/eval_offline_scorer.py [--space posecode|embedding] [--prior] [--no-activities] [--no-calibration]
+                                          [--speed] [--verbose]
 
 * dev set (``anyskill/data/pose_text_devset.json``): for each (clip, frame), the rank of its own
   instruction among all instructions of the set: top-1 / top-3 accuracy, mean rank, and
@@ -8,9 +9,11 @@
 * held-out pairs (``anyskill/data/pose_text_heldout.json``, written independently and never used
   for tuning) ranked the same way, and the combined set (every instruction of both, so more
   distractors);
-* held-out sets 2-7 (``pose_text_heldout{2..7}.json``, 48 pairs each, each written blind by someone
+* held-out sets 2-8 (``pose_text_heldout{2..8}.json``, 48 pairs each, each written blind by someone
   who never read the captioner's phrases or the activity lexicon; sets 2-6 were tuned on after their
-  blind scoring, set 7 was not), ranked the same way;
+  blind scoring, sets 7 and 8 only through the fitted calibration), ranked the same way. With the
+  calibration (the default) every set was in its fit: ``scripts/fit_scorer_calibration.py --cv``
+  gives each set's score with a calibration fitted on the others;
 * paraphrases: for each pair of same-meaning texts, the Spearman correlation of their scores
   over every ``frame_stride``-th frame of the listed clips, and the overlap of their top-k frames;
   control pairs (different meanings) give the level to compare against;
@@ -106,14 +109,16 @@ def main() -> None:
     ap.add_argument("--prior", action="store_true",
                     help="subtract the mean activation over all clip frames (train-text's scorer does not)")
     ap.add_argument("--no-activities", action="store_true", help="score without the activity lexicon")
+    ap.add_argument("--no-calibration", action="store_true", help="score without the fitted per-posecode calibration")
     ap.add_argument("--speed", action="store_true", help="also time N=4096 worlds on the CPU")
     ap.add_argument("--verbose", action="store_true", help="list the dev-set misses and each paraphrase pair")
     args = ap.parse_args()
     lib = MotionLib(device="cpu")
     t0 = time.perf_counter()
-    scorer = OfflineScorer(space=args.space, **({"activities": None} if args.no_activities else {}))
+    cal = {"calibration": None} if args.no_calibration else {}
+    scorer = OfflineScorer(space=args.space, **({"activities": None} if args.no_activities else {}), **cal)
     load_s = time.perf_counter() - t0
-    plain = scorer if args.no_activities else OfflineScorer(space=args.space, embedder=scorer.embedder, activities=None)
+    plain = scorer if args.no_activities else OfflineScorer(space=args.space, embedder=scorer.embedder, activities=None, **cal)
     if args.prior:
         al = lib.all_frames()
         for sc in (scorer,) if plain is scorer else (scorer, plain):
@@ -142,7 +147,7 @@ def main() -> None:
             r.pop("misses")
         para.pop("paraphrases")
         para.pop("controls")
-    report = dict(space=args.space, prior=args.prior, num_phrases=scorer.captioner.num_phrases,
+    report = dict(space=args.space, prior=args.prior, calibrated=not args.no_calibration, num_phrases=scorer.captioner.num_phrases,
                   num_activities=len(scorer.activities), feature_dim=scorer.dim, scorer_load_s=round(load_s, 2),
                   devset=dev, **held, combined=both, without_activities=without, activity_pairs=activity_pairs,
                   paraphrase=para)  # fmt: skip

@@ -446,12 +446,13 @@ class TestDevSet:
         assert r["top1"] > 10 * chance
 
 
-# measured by scripts/eval_offline_scorer.py (posecode space, no prior, relevance_z 1.0, activity lexicon):
-# dev set top-1 0.500, top-3 0.833; held-out 0.541 / 0.919; second held-out set 0.562 / 0.750; third
-# 0.542 / 0.750; fourth 0.458 / 0.896; fifth 0.417 / 0.667; sixth 0.438 / 0.812 (both written blind in
-# session 10, then tuned on); seventh 0.333 / 0.562 (blind, not tuned on). Bounds leave a few pairs of slack.
-BOUNDS = {"devset": (0.44, 0.77), "heldout": (0.48, 0.83), "heldout2": (0.50, 0.69), "heldout3": (0.47, 0.69),
-          "heldout4": (0.39, 0.83), "heldout5": (0.35, 0.60), "heldout6": (0.37, 0.75), "heldout7": (0.27, 0.50)}
+# measured by scripts/eval_offline_scorer.py (posecode space, no prior, relevance_z 1.0, activity lexicon, the
+# shipped calibration, which was fitted on every one of these sets): dev set top-1 0.479, top-3 0.875; held-out
+# 0.568 / 0.973; second 0.667 / 0.812; third 0.583 / 0.833; fourth 0.500 / 0.917; fifth 0.458 / 0.750; sixth
+# 0.500 / 0.896; seventh 0.375 / 0.604; eighth 0.438 / 0.708. Bounds leave a few pairs of slack.
+BOUNDS = {"devset": (0.42, 0.81), "heldout": (0.51, 0.91), "heldout2": (0.60, 0.75), "heldout3": (0.52, 0.77),
+          "heldout4": (0.44, 0.85), "heldout5": (0.39, 0.69), "heldout6": (0.44, 0.83), "heldout7": (0.31, 0.54),
+          "heldout8": (0.37, 0.64)}
 
 
 def test_empty_and_over_long_texts_are_refused_by_name():
@@ -475,3 +476,77 @@ def test_scorers_share_one_minilm_per_device():
     if not minilm_available():
         pytest.skip("MiniLM weights not installed")
     assert OfflineScorer().embedder is OfflineScorer().embedder is shared_minilm("cpu")
+
+
+class TestCalibration:
+    """The per-posecode correction (anyskill/rewards/scorer_calibration.py)."""
+
+    def test_zero_calibration_is_no_calibration(self):
+        emb = HashingEmbedder(dim=64)
+        plain, zero = OfflineScorer(embedder=emb, calibration=None), OfflineScorer(embedder=emb, calibration=None)
+        zero.set_calibration(torch.zeros(plain.dim), torch.zeros(plain.dim))
+        texts = ["raise both arms", "kneel on the left knee, arms out"]
+        assert torch.equal(plain.text_features(texts), zero.text_features(texts))
+        pose = _standing()[None]
+        assert torch.equal(plain.features_from_state(pose), zero.features_from_state(pose))
+
+    def test_bias_and_weight_act_on_their_posecode(self):
+        emb = HashingEmbedder(dim=64)
+        sc = OfflineScorer(embedder=emb, calibration=None)
+        names, j = sc.captioner.phrases, 0
+        before_t = sc.text_features(["stand still"])[0]
+        before_a = sc.features_from_activations(torch.ones(1, sc.dim))[0]
+        w, b = torch.zeros(sc.dim), torch.zeros(sc.dim)
+        w[j], b[j] = 1.0, 5.0  # a bias far above the threshold makes posecode j relevant to any text
+        sc.set_calibration(w, b)
+        assert before_t[j] == 0 and sc.text_features(["stand still"])[0][j] > 0.1, names[j]
+        after_a = sc.features_from_activations(torch.ones(1, sc.dim))[0]
+        assert after_a[j] / after_a[1] == pytest.approx(math.e * before_a[j] / before_a[1], rel=1e-5)
+
+    def test_bad_calibration_is_refused_by_field(self, tmp_path):
+        from anyskill.rewards.scorer_calibration import load_calibration
+
+        names = PoseCaptioner().phrases
+        with pytest.raises(ValueError, match="posecodes"):
+            load_calibration({"weights": {}}, names)
+        with pytest.raises(ValueError, match="does not have.*juggling"):
+            load_calibration({"posecodes": {"juggling": {"log_weight": 0.1}}}, names)
+        with pytest.raises(ValueError, match=r"text_bias must be a number"):
+            load_calibration({"posecodes": {names[0]: {"text_bias": "high"}}}, names)
+        bad = tmp_path / "cal.json"
+        bad.write_text("{not json")
+        with pytest.raises(ValueError, match="cal.json: not valid JSON"):
+            load_calibration(bad, names)
+        with pytest.raises(FileNotFoundError, match="missing.json"):
+            load_calibration(tmp_path / "missing.json", names)
+        w, b = load_calibration({"posecodes": {names[1]: {"log_weight": 0.5}}}, names)  # others: no change
+        assert w[1] == 0.5 and w.abs().sum() == 0.5 and b.abs().sum() == 0
+
+    def test_shipped_calibration_matches_the_captioner(self):
+        from anyskill.rewards.offline_scorer import CALIBRATION_PATH
+        from anyskill.rewards.scorer_calibration import load_calibration
+
+        w, b = load_calibration(CALIBRATION_PATH, PoseCaptioner().phrases)
+        assert w.abs().max() > 0.01 and b.abs().max() > 0.01  # fitted, not zeros
+        assert w.abs().max() < 3 and b.abs().max() < 3  # the L2 pull keeps it a correction
+
+    @needs_minilm
+    def test_fit_lowers_the_ranking_loss_of_its_set(self):
+        from anyskill.motion import MotionLib
+        from anyskill.paths import DataNotFoundError
+        from anyskill.rewards.offline_scorer import devset_states
+        from anyskill.rewards.scorer_calibration import fit_calibration
+
+        try:
+            lib = MotionLib(device="cpu")
+        except DataNotFoundError as exc:
+            pytest.skip(str(exc))
+        sc = OfflineScorer(embedder=TestMiniLM._encoder(), calibration=None)
+        pairs = load_devset()["pairs"]
+        st = devset_states(lib, pairs)
+        active = sc.captioner.activations(st["body_pos"], None, st["root_lin_vel"], st["root_ang_vel"])
+        before = evaluate_devset(sc, lib)
+        w, b, history = fit_calibration(sc, {"dev": (active, [p["instruction"] for p in pairs])}, steps=60)
+        assert history[-1] < 0.9 * history[0]
+        sc.set_calibration(w, b)
+        assert evaluate_devset(sc, lib)["top3"] >= before["top3"]  # on its own training set
