@@ -16,9 +16,10 @@ OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward":
 _DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
                     "backward": {"backward", "backwards", "back"}}  # fmt: skip
 _VERTICAL_WORDS = {"up": {"up", "upward", "upwards", "overhead", "above", "high", "higher", "sky", "ceiling", "raise",
-                          "raised", "raising", "lift", "lifted", "lifting"},
+                          "raised", "raising", "lift", "lifted", "lifting", "wave", "waves", "waving", "waved"},
                    "down": {"down", "downward", "downwards", "floor", "ground", "low", "lower", "lowered"}}  # fmt: skip
 _OFF_THE_GROUND = re.compile(r"\boff the (ground|floor)\b")
+_UP_AND_DOWN = re.compile(r"\b(up and down|down and up)\b")  # back and forth, not a height
 _UP_COMPOUND = re.compile(r"\b[a-z]+-(up|down)s?\b")  # "push-up", "sit-ups", "touch-down": nouns, not directions
 _PUNCT = re.compile(r"[,;:.!?]")  # always a clause boundary
 _LINK = re.compile(r"\b(and|or|but|while|then|with|whilst|without)\b")  # a boundary unless a single word follows
@@ -79,8 +80,8 @@ def named_directions(text: str) -> list[str]:
 
 def named_vertical(text: str) -> str | None:
     """"up" or "down" where the text names one and not the other ("hands up", "sit down"; "off the
-    ground" is up; "push-up" names none), else None. Sentence encoders put "hands up" next to "hands on
-    the ground"."""
-    words = set(_words(_OFF_THE_GROUND.sub(" up ", _UP_COMPOUND.sub(" ", text.lower()))))
+    ground" and waving are up; "push-up" and "up and down" name none), else None. Sentence encoders
+    put "hands up" next to "hands on the ground", and "wave hands" next to "hands touching the floor"."""
+    words = set(_words(_OFF_THE_GROUND.sub(" up ", _UP_COMPOUND.sub(" ", _UP_AND_DOWN.sub(" ", text.lower())))))
     named = [d for d, ws in _VERTICAL_WORDS.items() if words & ws]
     return named[0] if len(named) == 1 else None

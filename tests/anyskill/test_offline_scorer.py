@@ -192,6 +192,8 @@ class TestScorerInterface:
         assert named_vertical("lift your foot off the ground") == "up"  # off the ground is up
         assert named_vertical("do a push-up") is None and named_vertical("jump up and down") is None
         assert named_vertical("walk forward") is None
+        # waving is done with the hand up; "up and down" is a back-and-forth, not a height
+        assert named_vertical("wave hands up and down") == "up" and named_vertical("waving goodbye") == "up"
 
     def test_clauses(self):
         assert split_clauses("balance on your left leg with arms spread") == ["balance on your left leg", "arms spread"]
