@@ -5,8 +5,9 @@ feature, one relevance threshold for every posecode) were tuned by eye, one miss
 small vectors fix what is systematic in what is left: how much each posecode counts in the agent
 feature (``log_weight``: its weight times exp(log_weight)), and how readily MiniLM's match of a text
 to each posecode counts (``text_bias``, added to the posecode's z-score before the threshold; MiniLM
-puts some posecodes near many texts and others near few). 2 x P numbers fitted on ~420 pairs,
-with an L2 pull to zero (no change), chosen by leave-one-set-out cross-validation
+puts some posecodes near many texts and others near few). A posecode and its mirror image share
+their two numbers (the captioner is left/right symmetric, and stays so), fitted on the 421 pairs
+with an L2 pull to zero (no change), settings chosen by leave-one-set-out cross-validation
 (``scripts/fit_scorer_calibration.py``, which writes :data:`~.offline_scorer.CALIBRATION_PATH`).
 
 The loss is the one CLIP was trained with: within each labelled set, a softmax over the set's
