@@ -241,7 +241,9 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
     hlc_env.scorer = proj
 
     def save():
-        torch.save(proj.projection.state_dict(), run_dir / "projection.pt")
+        tmp = run_dir / "projection.pt.tmp"  # whole or not at all, like every file of the run
+        torch.save({k: v.cpu() for k, v in proj.projection.state_dict().items()}, tmp)
+        os.replace(tmp, run_dir / "projection.pt")
         write_json_atomic({**fits[-1], "fits": fits}, run_dir / "projection.json")
 
     save()
@@ -389,7 +391,9 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     if original_text is not None and original_text != env.text:
         trained_on = env.text
         env.set_text(original_text)
-        try:  # the policy and the starts are deterministic: the same episodes, scored against the other text
+        # the policy and the starts are deterministic, so on the CPU these are the same episodes scored
+        # against the other text; on a GPU (MuJoCo-Warp is not bit-reproducible there) the same starts
+        try:
             other = run_text_episode(env, lambda obs, step: policy(obs))
         finally:
             env.set_text(trained_on)

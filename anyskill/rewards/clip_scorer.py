@@ -117,6 +117,5 @@ class ClipScorer:
         for t in texts:
             check_instruction(t, count, self.context_length, "CLIP")
         tokens = self.tokenizer(list(texts)).to(self.device)
-        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16 and not self.pure_bf16):
-            feats = self.model.encode_text(tokens)
+        feats = self.model.encode_text(tokens)  # once per instruction: float32, no autocast (bf16 weights stay bf16)
         return F.normalize(feats.float(), dim=-1)

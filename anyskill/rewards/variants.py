@@ -69,8 +69,11 @@ class AvgPool(Cosine):
     def __call__(self, agent: Tensor, text: Tensor, *, root_lin_vel: Tensor | None = None) -> Tensor:
         agent = F.normalize(agent, dim=-1)
         if self.history is None or self.history.shape[0] != agent.shape[0]:
-            self.history = torch.zeros(agent.shape[0], self.window, agent.shape[1], device=agent.device)
-            self.count = torch.zeros(agent.shape[0], dtype=torch.long, device=agent.device)
+            # first called in rsl-rl's inference-mode rollout; buffers made there could not be reset
+            # outside it (the evaluation resets under no_grad), so they are made as normal tensors
+            with torch.inference_mode(False):
+                self.history = torch.zeros(agent.shape[0], self.window, agent.shape[1], device=agent.device)
+                self.count = torch.zeros(agent.shape[0], dtype=torch.long, device=agent.device)
         self.history.copy_(torch.cat([self.history[:, 1:], agent[:, None]], dim=1))
         self.count.add_(1).clamp_(max=self.window)
         mean = self.history.sum(1) / self.count[:, None]

@@ -43,6 +43,16 @@ class TestVariants:
         reward.reset(torch.tensor([0]))
         assert reward(a, TEXT).item() == pytest.approx(1.0)
 
+    def test_avgpool_started_in_inference_mode_resets_outside_it(self):
+        # rsl-rl's rollout runs under inference_mode, train-text's evaluation resets under no_grad
+        reward = make_text_reward("avgpool", window=2)
+        a = torch.tensor([[1.0, 0.0, 0.0]])
+        with torch.inference_mode():
+            reward(a, TEXT)
+        with torch.no_grad():
+            reward.reset(torch.tensor([0]))
+            assert reward(a, TEXT).item() == pytest.approx(1.0)
+
     def test_velocity_bonus_caps_at_the_reference_speed(self):
         vel = torch.tensor([[0.5, 0.0, 9.0], [3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
         r = make_text_reward("velocity_bonus", weight=0.2, reference_speed=1.0)(AGENT, TEXT, root_lin_vel=vel)
