@@ -161,12 +161,16 @@ class HLCEnv(VecEnv):
         z = self.llc_latent(F.normalize(actions.to(self.device).float(), dim=-1))
         done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         timeout, fell = torch.zeros_like(done), torch.zeros_like(done)
-        for _ in range(c.llc_steps):
+        # of this step's LLC steps, how many ended in the episode: a world that finished in LLC step i
+        # was reset in it, so its state after that step (and a recorded frame) is the next episode's
+        in_episode = torch.full((self.num_envs,), c.llc_steps, dtype=torch.long, device=self.device)
+        for i in range(c.llc_steps):
             _, _, d, extras = self.env.step(self.llc.act(self.env.obs_t, z))
             if self.recorder is not None:
                 self.recorder.append(self.body_poses())
             fell |= d & ~extras["time_outs"] & ~done  # the humanoid env's termination: a fall (or divergence)
             timeout |= extras["time_outs"] & ~done
+            in_episode = torch.where(d & ~done, torch.full_like(in_episode, i), in_episode)
             done |= d
         timeout &= done
         feats, sim = self._similarity()
@@ -192,7 +196,7 @@ class HLCEnv(VecEnv):
         self._episode_length[done] = 0
         self.drop_count[done] = 0
         self.similarity.copy_(sim)
-        extras = {"time_outs": timeout, "fell": fell, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
+        extras = {"time_outs": timeout, "fell": fell, "llc_steps_in_episode": in_episode, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
         drift = getattr(self.scorer, "drift_cosine", None)
         if drift is not None:  # the state projection's agreement with the real scorer, when it was last checked
             extras["log"]["/projection_drift_cosine"] = torch.tensor(drift, device=self.device)

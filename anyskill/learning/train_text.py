@@ -8,8 +8,8 @@ writes:
   per frame, as the paper's tables; the scorer is named), episode lengths, fall rate;
 - ``states.npz``: per-frame body positions and rotations (xyzw) of the evaluation episodes,
   canonical body order, (worlds, frames, bodies, 3 / 4), plus per-HLC-step similarity; a world's
-  frames past ``num_frames`` (the start and every LLC step but the last) are after its episode
-  ended (the last recorded one is its reset state);
+  first ``num_frames`` frames are its episode (the start, then the state after each LLC step up to
+  the one in which it fell or timed out, which had reset it); later ones belong to the next episode;
 - ``best_episode.gif``: the world with the highest mean similarity, rendered from the
   training camera; ``curves.png``: reward and similarity curves; the checkpoints and logs.
 """
@@ -271,7 +271,8 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
     start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
-    a fall count as 0, so falling early cannot raise it), ``lengths`` (HLC steps), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
+    a fall count as 0, so falling early cannot raise it), ``lengths`` (HLC steps), ``num_frames`` (of
+    ``frames``, those of the episode), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
     with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
     """
     rule = env.cfg_hlc.early_termination
@@ -288,11 +289,13 @@ def _run_text_episode(env, act, record: bool) -> dict:
     env.recorder = [env.body_poses()] if record else None
     sims, alive = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
     lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+    num_frames = torch.ones_like(lengths)  # recorded frames of the episode: the start, then each LLC step's
     fell = torch.zeros_like(alive)
     for step in range(int(env.max_episode_length)):
         obs, _, done, extras = env.step(act(obs, step))
         sims.append(env.similarity.clone())
         lengths += alive.long()
+        num_frames += alive.long() * extras["llc_steps_in_episode"]
         fell |= extras["fell"] & alive  # during any of the step's LLC steps
         alive &= ~done
         if not alive.any():
@@ -301,7 +304,7 @@ def _run_text_episode(env, act, record: bool) -> dict:
     valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
     total = 100.0 * (sim * valid).sum(1)
     out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (int(env.max_episode_length) + 1),
-           "lengths": lengths, "fell": fell, "similarity": sim}
+           "lengths": lengths, "num_frames": num_frames, "fell": fell, "similarity": sim}
     if record:
         out["frames"] = torch.stack(env.recorder, dim=1)
         env.recorder = None
@@ -405,11 +408,11 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     tmp = out_dir / "states.tmp.npz"
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),
                         similarity=sim.cpu().numpy(), episode_length_hlc_steps=lengths.cpu().numpy(),
-                        num_frames=(lengths * env.cfg_hlc.llc_steps).cpu().numpy(),
+                        num_frames=ep["num_frames"].cpu().numpy(),
                         body_names=np.array(env.body_names))
     os.replace(tmp, out_dir / "states.npz")
     if renderer is not None:
-        t_end = int(lengths[best]) * env.cfg_hlc.llc_steps  # the frame after the last step is the reset state
+        t_end = int(ep["num_frames"][best])  # frames after it are of the next episode
         images = [renderer.render_poses(frames[best, t : t + 64]).clone() for t in range(0, t_end, 64)]
         video = (torch.cat(images)[:t_end].clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
         imageio.mimsave(out_dir / "best_episode.gif", list(video), duration=1000.0 / fps, loop=0)

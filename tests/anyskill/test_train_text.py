@@ -44,7 +44,8 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     assert states["body_pos"].shape[0] == 4 and states["body_pos"].shape[2:] == (15, 3)
     assert states["body_rot"].shape[2:] == (15, 4) and list(states["body_names"])[0] == "pelvis"
     np.testing.assert_allclose(np.linalg.norm(states["body_rot"], axis=-1), 1.0, atol=1e-5)
-    np.testing.assert_array_equal(states["num_frames"], 5 * states["episode_length_hlc_steps"])
+    length = states["episode_length_hlc_steps"]
+    assert (states["num_frames"] > 5 * (length - 1)).all() and (states["num_frames"] <= 5 * length).all()
     assert states["num_frames"].max() < states["body_pos"].shape[1]
     for name in ("best_episode.gif", "curves.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
@@ -249,3 +250,18 @@ def test_a_fall_scores_zero_for_the_rest_of_the_episode_in_the_falls_as_zero_sco
     alive = ep["lengths"].float() + 1  # the start and every step up to the fall
     torch.testing.assert_close(ep["score_falls_as_zero"], ep["score"] * alive / (env.max_episode_length + 1))
     assert (ep["score_falls_as_zero"] < ep["score"]).all()
+
+
+def test_the_recorded_episode_ends_before_the_reset_state():
+    # zero LLC actions from rest: each world falls in some LLC step of an HLC step and is reset in it;
+    # the frames counted as its episode end on the way down, the next one stands again
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default",
+                                 min_body_height={"head": 0.15}, episode_length=120))  # fmt: skip
+    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
+    ep = run_text_episode(env, lambda obs, step: torch.ones(2, D), record=True)
+    head = ep["frames"][:, :, env.body_names.index("head"), 2]
+    assert ep["fell"].all()
+    for w in range(2):
+        n = int(ep["num_frames"][w])
+        assert 5 * (int(ep["lengths"][w]) - 1) < n <= 5 * int(ep["lengths"][w])
+        assert head[w, n - 1] < 0.5 < head[w, n]  # last frame of the fall, then the reset standing pose
