@@ -500,12 +500,8 @@ class OfflineScorer:
             return self.text_embeddings(texts)
         if not texts:
             return torch.zeros(0, self.dim, device=self.device)
-        out = torch.stack([self.text_vector(t, self.text_bias) for t in texts])
+        out = torch.stack([self.clause_vector(*self.clause_terms(t), self.text_bias) for t in texts])
         return torch.nn.functional.normalize(out, dim=-1, eps=1e-8)
-
-    def text_vector(self, text: str, bias: Tensor) -> Tensor:
-        """One text's posecode vector (P,) before the final normalisation, with z-score ``bias`` (P,)."""
-        return self.clause_vector(*self.clause_terms(text), bias)
 
     def clause_terms(self, text: str) -> tuple[Tensor, Tensor]:
         """What of a text does not depend on the calibration: its clauses' embeddings (C, E) and the
@@ -548,9 +544,9 @@ class OfflineScorer:
         """Cosines (C, P) -> unit relevance (C, P) over the phrases of ``group`` (P,) bool, zero elsewhere."""
         c = cos[:, group]
         z = (c - c.mean(1, keepdim=True)) / c.std(1, keepdim=True).clamp_min(1e-6)
-        unit = torch.nn.functional.normalize(torch.relu(z - self.relevance_z + bias[group]), dim=-1, eps=1e-8)
-        return torch.zeros(cos.shape[0], cos.shape[1], dtype=unit.dtype, device=cos.device).index_copy(
-            1, group.nonzero()[:, 0], unit)
+        out = torch.zeros_like(cos)
+        out[:, group] = torch.nn.functional.normalize(torch.relu(z - self.relevance_z + bias[group]), dim=-1, eps=1e-8)
+        return out
 
     def best_activity(self, emb: Tensor) -> tuple[Tensor, Tensor]:
         """Text embeddings (C, E) -> (cosine (C,), index (C,)) of each one's closest lexicon activity
