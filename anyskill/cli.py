@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from .atomic_io import write_json_atomic
@@ -110,7 +111,7 @@ def _cmd_train_text(args) -> None:
     import torch
 
     from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
-                                      make_hlc_train_cfg, train_text)
+                                      make_hlc_train_cfg, screen_clip_latents, train_text)
     from .overrides import apply_overrides
 
     torch.manual_seed(args.seed)  # the networks' init and the policy's noise; the starts stay the env's
@@ -134,14 +135,26 @@ def _cmd_train_text(args) -> None:
     run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
-               "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None}
+               "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
+               "init": args.init}
     write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
+    init_latent, budget = None, _seconds(args.max_minutes)
+    if args.init == "best-clip":
+        t0 = time.time()
+        screening = screen_clip_latents(env)
+        screening["seconds"] = round(time.time() - t0, 1)
+        if budget is not None:  # --max-minutes covers the screening too
+            budget = max(1.0, budget - screening["seconds"])
+        init_latent = screening.pop("best_latent")
+        write_json_atomic(screening, run_dir / "latent_screening.json")
+        print(f"the HLC starts at the latent of {screening['best_clip']} (screening score {screening['best_score']}, "
+              f"{screening['starts_per_clip']} start(s) per clip): {run_dir / 'latent_screening.json'}")
     warmup = (args.projection_warmup or default_projection_warmup(args.iterations)) if args.projection else None
     runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
                         projection_refit_every=args.projection_refit_every,
-                        max_seconds=_seconds(args.max_minutes))
+                        max_seconds=budget, init_latent=init_latent)
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
@@ -425,6 +438,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
     p.add_argument("--projection-refit-every", type=int, default=10,
                    help="refit the projection every k iterations on the drift checks' real features (0: never)")
+    p.add_argument("--init", default="spread", choices=("spread", "best-clip"),
+                   help="the HLC's first latents: spread over the sphere (the paper's) or around the clip latent "
+                        "a short screening scores highest for the text")
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 16 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")

@@ -28,8 +28,9 @@ from ..atomic_io import write_json_atomic
 if TYPE_CHECKING:
     from ..envs import HLCConfig
 
-__all__ = ["DEFAULT_LLC", "START_MODES", "build_text_env", "hlc_config", "make_hlc_train_cfg", "scale_actor_mean_init", "default_projection_warmup", "train_text",
-           "run_text_episode", "text_baselines", "evaluate_text_policy"]
+__all__ = ["DEFAULT_LLC", "START_MODES", "INIT_MODES", "build_text_env", "hlc_config", "make_hlc_train_cfg",
+           "scale_actor_mean_init", "init_actor_at_latent", "screen_clip_latents", "default_projection_warmup",
+           "train_text", "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
 """The exported LLC that train-text loads by default, relative to the checkout."""
@@ -116,6 +117,8 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
         # as ASE's HLC (mean ~ uniform(-0.01, 0.01), fixed std), the first latents
         # z = normalize(mean + noise) are spread over the sphere instead of around one direction
         "actor_mean_init_scale": 0.01,
+        # with an initial latent (INIT_MODES' best-clip), the output bias is this times that unit latent
+        "actor_init_latent_norm": 1.0,
         "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
         "logger": "tensorboard",
         "algorithm": {"class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
@@ -140,6 +143,61 @@ def scale_actor_mean_init(runner, scale: float) -> None:
         last.bias.mul_(scale)
 
 
+INIT_MODES = ("spread", "best-clip")
+"""How the HLC's mean latent starts: ``spread``, near 0 so the first latents cover the sphere (ASE's
+HLC, the paper's); ``best-clip``, at the clip latent that :func:`screen_clip_latents` scores highest
+for the text (ours), so PPO refines the library's closest skill instead of searching for it."""
+
+
+@torch.no_grad()
+def init_actor_at_latent(runner, z: torch.Tensor, norm: float = 1.0) -> None:
+    """Set the actor's output bias to ``norm * z`` (z unit): with the output weights scaled down
+    (:func:`scale_actor_mean_init`) every world's mean latent starts at z, and the action noise
+    (std 0.1 per dim, norm ~0.8 over 64 dims) explores around it."""
+    last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    if z.shape != last.bias.shape:
+        raise ValueError(f"initial latent has shape {tuple(z.shape)}, the actor outputs {tuple(last.bias.shape)}")
+    last.bias.copy_(norm * torch.nn.functional.normalize(z.float(), dim=-1).to(last.bias.device))
+
+
+def _clip_first_latents(env) -> tuple[torch.Tensor, torch.Tensor]:
+    """(clip ids (K,), index into ``env.llc_latents`` of each clip's first latent (K,))."""
+    clip_ids = env.llc.latent_clip.to(env.device)
+    clips = torch.unique(clip_ids)
+    return clips, torch.stack([torch.nonzero(clip_ids == c)[0, 0] for c in clips])
+
+
+@torch.no_grad()
+def screen_clip_latents(env, hlc_steps: int = 20) -> dict:
+    """Score every clip's first LLC latent for the env's text: world w holds clip w mod K's latent
+    for ``hlc_steps`` HLC steps (several starts per clip when there are more worlds than clips;
+    batches of worlds when fewer); a clip's score is its worlds' mean of 100 x similarity with the
+    steps after a fall as 0, so a latent that falls cannot win. The env is reset afterwards.
+
+    Returns ``best_latent`` (D,), ``best_clip`` (name), ``best_score`` and ``top`` (the five best
+    clips with scores and starts)."""
+    clips, firsts = _clip_first_latents(env)
+    k, n = len(firsts), env.num_envs
+    reps = max(1, n // k)
+    order = firsts.repeat(reps)  # the latent index of every screening slot
+    sums = torch.zeros(k, device=env.device)
+    for lo in range(0, len(order), n):
+        idx = order[lo : lo + n]
+        z = env.llc_latents[torch.cat([idx, idx[:1].expand(n - len(idx))])]
+        ep = run_text_episode(env, lambda obs, step: z, steps=hlc_steps)
+        slot = torch.arange(lo, lo + len(idx), device=env.device) % k
+        sums.index_add_(0, slot, ep["score_falls_as_zero"][: len(idx)])
+    scores = sums / reps
+    env.reset()
+    names = getattr(env.llc, "clip_names", None)
+    name = lambda i: names[int(clips[i])] if names else int(clips[i])  # noqa: E731
+    ranked = torch.argsort(scores, descending=True)
+    best = int(ranked[0])
+    return {"best_latent": env.llc_latents[firsts[best]].clone(), "best_clip": name(best),
+            "best_score": round(float(scores[best]), 3), "hlc_steps": hlc_steps, "starts_per_clip": reps,
+            "top": [{"clip": name(int(i)), "score": round(float(scores[i]), 3)} for i in ranked[:5]]}
+
+
 def default_projection_warmup(iterations: int) -> int:
     """Iterations scored with the real scorer before the state projection takes over: a fifth."""
     return max(1, iterations // 5)
@@ -151,7 +209,7 @@ class _TimeUp(Exception):
 
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
                projection_warmup: int | None = None, projection_check_every: int = 10, projection_refit_every: int = 10,
-               max_seconds: float | None = None):
+               max_seconds: float | None = None, init_latent: torch.Tensor | None = None):
     """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner,
     whose ``text_history`` lists (seconds, iteration, mean similarity) after every update.
 
@@ -165,6 +223,8 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     ``projection_refit_every`` iterations (0: never) the MLP is refitted on the warm-up pairs and the
     real features of those checks, so it follows the states the policy moves to.
     The env's real scorer is put back at the end, so evaluation measures the same way.
+    ``init_latent`` (D,): the actor's mean latent starts there (:func:`init_actor_at_latent`, norm
+    ``train_cfg["actor_init_latent_norm"]``) instead of near 0.
     """
     import time
 
@@ -178,6 +238,8 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     run_dir.mkdir(parents=True, exist_ok=True)
     runner = AtomicRunner(hlc_env, train_cfg, log_dir=str(run_dir), device=hlc_env.device)
     scale_actor_mean_init(runner, train_cfg.get("actor_mean_init_scale", 1.0))
+    if init_latent is not None:
+        init_actor_at_latent(runner, init_latent, train_cfg.get("actor_init_latent_norm", 1.0))
     runner.logger.git_status_repos = [str(REPO_ROOT / "anyskill")]
     bar = tqdm(total=iterations, desc=f"train-text {hlc_env.text[:30]!r}", unit="it", disable=not progress)
     update = runner.alg.update
@@ -260,14 +322,16 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
 
 @torch.no_grad()
-def run_text_episode(env, act, *, record: bool = False, similarity_termination: bool = False) -> dict:
+def run_text_episode(env, act, *, record: bool = False, similarity_termination: bool = False,
+                     steps: int | None = None) -> dict:
     """One episode in every world of an ``HLCEnv``: ``act(obs, step) -> latents (N, D)``. World w
     starts from the same state in every call (the env's first reset draws after construction).
 
     The episode runs its full length (300 LLC steps by default) and ends early only on a fall:
     the similarity-drop rule is a training device, and scoring with it on would cut a policy's
     episode as soon as it drifts from the text, hiding what it does next
-    (``similarity_termination=True`` keeps the env's rule, for comparison).
+    (``similarity_termination=True`` keeps the env's rule, for comparison). ``steps`` cuts every
+    episode at that many HLC steps (the "full length" below is then ``steps``).
 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
     start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
@@ -278,12 +342,12 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     rule = env.cfg_hlc.early_termination
     env.cfg_hlc.early_termination = rule and similarity_termination
     try:
-        return _run_text_episode(env, act, record)
+        return _run_text_episode(env, act, record, steps)
     finally:
         env.cfg_hlc.early_termination = rule
 
 
-def _run_text_episode(env, act, record: bool) -> dict:
+def _run_text_episode(env, act, record: bool, steps: int | None = None) -> dict:
     env.env.restart_reset_sampling()  # every policy scored from the same starts
     obs = env.reset()
     env.recorder = [env.body_poses()] if record else None
@@ -291,7 +355,8 @@ def _run_text_episode(env, act, record: bool) -> dict:
     lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
     num_frames = torch.ones_like(lengths)  # recorded frames of the episode: the start, then each LLC step's
     fell = torch.zeros_like(alive)
-    for step in range(int(env.max_episode_length)):
+    length = int(env.max_episode_length) if steps is None else min(int(steps), int(env.max_episode_length))
+    for step in range(length):
         obs, _, done, extras = env.step(act(obs, step))
         sims.append(env.similarity.clone())
         lengths += alive.long()
@@ -303,7 +368,7 @@ def _run_text_episode(env, act, record: bool) -> dict:
     sim = torch.stack(sims, dim=1)
     valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
     total = 100.0 * (sim * valid).sum(1)
-    out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (int(env.max_episode_length) + 1),
+    out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (length + 1),
            "lengths": lengths, "num_frames": num_frames, "fell": fell, "similarity": sim}
     if record:
         out["frames"] = torch.stack(env.recorder, dim=1)
@@ -325,9 +390,7 @@ def text_baselines(env) -> dict:
         return pool[torch.randint(len(pool), (env.num_envs,), device=env.device, generator=gen)]
 
     rand = run_text_episode(env, random_latent)
-    clip_ids = env.llc.latent_clip.to(env.device)
-    first = torch.unique(clip_ids, return_inverse=False)
-    firsts = torch.stack([torch.nonzero(clip_ids == c)[0, 0] for c in first])
+    clips, firsts = _clip_first_latents(env)
     scores, lengths, fell = [], [], []
     for lo in range(0, len(firsts), env.num_envs):
         idx = firsts[lo : lo + env.num_envs]
@@ -338,7 +401,7 @@ def text_baselines(env) -> dict:
         fell.append(ep["fell"][: len(idx)])
     scores, lengths, fell = torch.cat(scores), torch.cat(lengths), torch.cat(fell)
     k = int(scores.argmax())
-    best_clip = int(clip_ids[firsts[k]])
+    best_clip = int(clips[k])
     names = getattr(env.llc, "clip_names", None)
     # the best of 93 one-world screenings is biased upwards (the max of noisy numbers, each from one
     # start): the chosen clip's latent is scored again from every world's start
