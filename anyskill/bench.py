@@ -285,20 +285,24 @@ def seconds_to_plateau(history: list[tuple[float, int, float]], *, fraction: flo
 
 def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", clip_checkpoint: str | None = None,
                num_envs: int | None = None, iterations: int = 300, max_seconds: float | None = None,
-               projection: bool = False, device: str | None = None, run_dir=None) -> dict:
+               projection: bool = False, device: str | None = None, run_dir=None, init: str = "best-clip") -> dict:
     """One train-text run timed: HLC and LLC steps/s over training (updates included) and the wall
-    time to the similarity plateau (``seconds_to_plateau``); with ``projection``, a fifth of the
-    iterations score with the real scorer before the state-projection MLP takes over."""
+    time to the similarity plateau (``seconds_to_plateau``; ``screening_seconds`` of ``init``'s clip
+    screening come before it, as in train-text); with ``projection``, a fifth of the iterations score
+    with the real scorer before the state-projection MLP takes over."""
     import tempfile
 
-    from .learning.train_text import build_text_env, default_projection_warmup, make_hlc_train_cfg, train_text
+    from .learning.train_text import (build_text_env, choose_initial_latent, default_projection_warmup,
+                                      make_hlc_train_cfg, train_text)
 
     env, _, scorer_name, _ = build_text_env(text, llc=llc, scorer_kind=scorer, clip_checkpoint=clip_checkpoint,
                                             reward="cosine", early_termination=True, num_envs=num_envs, device=device)
     cfg = make_hlc_train_cfg()
+    z0, screening = choose_initial_latent(env, init)
     with tempfile.TemporaryDirectory() as tmp:
         runner = train_text(env, cfg, run_dir or tmp, iterations=iterations, progress=False, max_seconds=max_seconds,
-                            projection_warmup=default_projection_warmup(iterations) if projection else None)
+                            projection_warmup=default_projection_warmup(iterations) if projection else None,
+                            init_latent=z0)
     hist = runner.text_history
     seconds = hist[-1][0]
     hlc_steps = len(hist) * cfg["num_steps_per_env"] * env.num_envs
@@ -315,6 +319,8 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
         "hlc_steps_per_s": round(hlc_steps / seconds),
         "llc_steps_per_s": round(hlc_steps * env.cfg_hlc.llc_steps / seconds),
         "seconds_to_plateau": round(seconds_to_plateau(hist), 1),
+        "init": init,
+        "screening_seconds": screening["seconds"] if screening else 0.0,
         "similarity_start": round(hist[0][2], 4),
         "similarity_end": round(sum(h[2] for h in hist[-10:]) / len(hist[-10:]), 4),
     }

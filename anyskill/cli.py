@@ -9,7 +9,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 from .atomic_io import write_json_atomic
@@ -111,7 +110,7 @@ def _cmd_train_text(args) -> None:
     import torch
 
     from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
-                                      make_hlc_train_cfg, screen_clip_latents, train_text)
+                                      make_hlc_train_cfg, choose_initial_latent, train_text)
     from .overrides import apply_overrides
 
     torch.manual_seed(args.seed)  # the networks' init and the policy's noise; the starts stay the env's
@@ -139,14 +138,11 @@ def _cmd_train_text(args) -> None:
                "init": args.init}
     write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
-    init_latent, budget = None, _seconds(args.max_minutes)
-    if args.init == "best-clip":
-        t0 = time.time()
-        screening = screen_clip_latents(env)
-        screening["seconds"] = round(time.time() - t0, 1)
+    budget = _seconds(args.max_minutes)
+    init_latent, screening = choose_initial_latent(env, args.init)
+    if screening is not None:
         if budget is not None:  # --max-minutes covers the screening too
             budget = max(1.0, budget - screening["seconds"])
-        init_latent = screening.pop("best_latent")
         write_json_atomic(screening, run_dir / "latent_screening.json")
         print(f"the HLC starts at the latent of {screening['best_clip']} (screening score {screening['best_score']}, "
               f"{screening['starts_per_clip']} start(s) per clip): {run_dir / 'latent_screening.json'}")
@@ -184,6 +180,14 @@ def _add_start_arg(p) -> None:
     ``--help`` free of torch)."""
     p.add_argument("--start", default="reference", choices=("reference", "rest"),
                    help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
+
+
+def _add_init_arg(p) -> None:
+    """``--init`` of train-text and bench-text (the choices are ``train_text.INIT_MODES``)."""
+    p.add_argument("--init", default="best-clip", choices=("best-clip", "spread"),
+                   help="where the HLC's mean latent starts: at the clip latent that a 20-step screening of every "
+                        "clip scores highest for the text (default), or near 0, so the first latents spread over "
+                        "the sphere (the paper's / ASE's start)")
 
 
 def _add_scene_arg(p) -> None:
@@ -257,7 +261,7 @@ def _cmd_bench_text(args) -> None:
     results = [bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
                           num_envs=args.num_envs, iterations=args.iterations,
                           max_seconds=_seconds(args.max_minutes),
-                          projection=projection, device=args.device)
+                          projection=projection, device=args.device, init=args.init)
                for projection in ((False, True) if args.compare_projection else (args.projection,))]
     for r in results:
         print(json.dumps(r), flush=True)
@@ -438,9 +442,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
     p.add_argument("--projection-refit-every", type=int, default=10,
                    help="refit the projection every k iterations on the drift checks' real features (0: never)")
-    p.add_argument("--init", default="spread", choices=("spread", "best-clip"),
-                   help="the HLC's first latents: spread over the sphere (the paper's) or around the clip latent "
-                        "a short screening scores highest for the text")
+    _add_init_arg(p)
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 16 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")
@@ -490,6 +492,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--max-minutes", type=float, default=None)
     p.add_argument("--projection", action="store_true", help="train on the state-projection MLP after a warm-up")
     p.add_argument("--compare-projection", action="store_true", help="run without and with the projection, same settings")
+    _add_init_arg(p)
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_bench_text)

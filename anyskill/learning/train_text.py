@@ -10,8 +10,9 @@ writes:
   canonical body order, (worlds, frames, bodies, 3 / 4), plus per-HLC-step similarity; a world's
   first ``num_frames`` frames are its episode (the start, then the state after each LLC step up to
   the one in which it fell or timed out, which had reset it); later ones belong to the next episode;
-- ``best_episode.gif``: the world with the highest mean similarity, rendered from the
-  training camera; ``curves.png``: reward and similarity curves; the checkpoints and logs.
+- ``best_episode.gif``: the world with the highest score when the steps after a fall count as 0
+  (``best_world`` in scores.json), rendered from the training camera; ``curves.png``: reward and
+  similarity curves; the checkpoints and logs.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ if TYPE_CHECKING:
     from ..envs import HLCConfig
 
 __all__ = ["DEFAULT_LLC", "START_MODES", "INIT_MODES", "build_text_env", "hlc_config", "make_hlc_train_cfg",
-           "scale_actor_mean_init", "init_actor_at_latent", "screen_clip_latents", "default_projection_warmup",
+           "scale_actor_mean_init", "init_actor_at_latent", "screen_clip_latents", "choose_initial_latent", "default_projection_warmup",
            "train_text", "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
@@ -168,20 +169,22 @@ def _clip_first_latents(env) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 @torch.no_grad()
-def screen_clip_latents(env, hlc_steps: int = 20) -> dict:
+def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict:
     """Score every clip's first LLC latent for the env's text: world w holds clip w mod K's latent
     for ``hlc_steps`` HLC steps (several starts per clip when there are more worlds than clips;
     batches of worlds when fewer); a clip's score is its worlds' mean of 100 x similarity with the
     steps after a fall as 0, so a latent that falls cannot win. The env is reset afterwards.
 
-    Returns ``best_latent`` (D,), ``best_clip`` (name), ``best_score`` and ``top`` (the five best
-    clips with scores and starts)."""
+    Returns ``best_latent`` (D,), ``best_clip`` (name), ``best_score``, ``hlc_steps``,
+    ``starts_per_clip`` and ``top`` (the five best clips with their scores)."""
+    from tqdm import tqdm
+
     clips, firsts = _clip_first_latents(env)
     k, n = len(firsts), env.num_envs
     reps = max(1, n // k)
     order = firsts.repeat(reps)  # the latent index of every screening slot
     sums = torch.zeros(k, device=env.device)
-    for lo in range(0, len(order), n):
+    for lo in tqdm(range(0, len(order), n), desc=f"screening {k} clip latents", unit="batch", disable=not progress):
         idx = order[lo : lo + n]
         z = env.llc_latents[torch.cat([idx, idx[:1].expand(n - len(idx))])]
         ep = run_text_episode(env, lambda obs, step: z, steps=hlc_steps)
@@ -196,6 +199,21 @@ def screen_clip_latents(env, hlc_steps: int = 20) -> dict:
     return {"best_latent": env.llc_latents[firsts[best]].clone(), "best_clip": name(best),
             "best_score": round(float(scores[best]), 3), "hlc_steps": hlc_steps, "starts_per_clip": reps,
             "top": [{"clip": name(int(i)), "score": round(float(scores[i]), 3)} for i in ranked[:5]]}
+
+
+def choose_initial_latent(env, init: str) -> tuple[torch.Tensor | None, dict | None]:
+    """(initial latent or None, the screening's record with its ``seconds`` or None) for ``init``
+    (:data:`INIT_MODES`)."""
+    import time
+
+    if init not in INIT_MODES:
+        raise ValueError(f"init must be one of {INIT_MODES}, got {init!r}")
+    if init == "spread":
+        return None, None
+    start = time.time()
+    screening = screen_clip_latents(env)
+    screening["seconds"] = round(time.time() - start, 1)
+    return screening.pop("best_latent"), screening
 
 
 def default_projection_warmup(iterations: int) -> int:
@@ -438,13 +456,18 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     policy = runner.get_inference_policy(device=env.device)
     ep = run_text_episode(env, lambda obs, step: policy(obs), record=True)
     frames, sim, lengths, per_world = ep["frames"], ep["similarity"], ep["lengths"], ep["score"] / 100.0
-    best = int(per_world.argmax())
+    # the GIF's world: the highest score with the steps after a fall as 0, so it shows the skill held
+    # rather than a 2-second episode whose fall lands in a pose that matches the text
+    best = int(ep["score_falls_as_zero"].argmax())
     scores = {
         "text": env.text,
         "scorer": scorer_name,
         "episode": "full length (ends early only on a fall), from the same start states as every scored policy",
         "similarity_score": round(100.0 * float(per_world.mean()), 3),
+        "best_world": best,  # the world of best_episode.gif
         "similarity_score_best_world": round(100.0 * float(per_world[best]), 3),
+        "similarity_score_falls_as_zero_best_world": round(float(ep["score_falls_as_zero"][best]), 3),
+        "best_world_fell": bool(ep["fell"][best]),
         "similarity_score_falls_as_zero": round(float(ep["score_falls_as_zero"].mean()), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
         "fall_rate": float(ep["fell"].float().mean()),

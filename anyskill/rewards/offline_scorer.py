@@ -450,12 +450,14 @@ class OfflineScorer:
         self.set_prior(total / max(body_pos.shape[0], 1))
         return self.prior
 
-    def features_from_activations(self, active: Tensor) -> Tensor:
-        """Phrase activations (N, P) in [0, 1] -> agent features (N, D), unit norm."""
+    def features_from_activations(self, active: Tensor, weights: Tensor | None = None) -> Tensor:
+        """Phrase activations (N, P) in [0, 1] -> agent features (N, D), unit norm. ``weights`` (P,)
+        replaces ``phrase_weights`` (the calibration fit passes the weights it is fitting)."""
         a = active.to(self.phrase_embeddings)
+        w = self.phrase_weights if weights is None else weights
         if self.space == "posecode":
-            return torch.nn.functional.normalize((a - self.prior) * self.phrase_weights, dim=-1, eps=1e-8)
-        return torch.nn.functional.normalize((a * self.phrase_weights) @ self.phrase_embeddings, dim=-1, eps=1e-8)
+            return torch.nn.functional.normalize((a - self.prior) * w, dim=-1, eps=1e-8)
+        return torch.nn.functional.normalize((a * w) @ self.phrase_embeddings, dim=-1, eps=1e-8)
 
     def features_from_state(self, body_pos: Tensor, body_rot: Tensor | None = None, root_lin_vel: Tensor | None = None,
                             root_ang_vel: Tensor | None = None) -> Tensor:  # fmt: skip

@@ -72,7 +72,7 @@ def mirror_groups(phrases: Sequence[str]) -> Tensor:
 
 def _set_loss(scorer, active: Tensor, terms: Sequence[tuple[Tensor, Tensor]], log_weight: Tensor, bias: Tensor,
               tau: float) -> Tensor:  # fmt: skip
-    agent = torch.nn.functional.normalize(active * scorer.base_weights * log_weight.exp(), dim=-1, eps=1e-8)
+    agent = scorer.features_from_activations(active, scorer.base_weights * log_weight.exp())
     text = torch.stack([scorer.clause_vector(emb, keep, bias) for emb, keep in terms])
     text = torch.nn.functional.normalize(text, dim=-1, eps=1e-8)
     sim = agent @ text.T / tau
@@ -84,7 +84,8 @@ def fit_calibration(scorer, sets: Mapping[str, tuple[Tensor, Sequence[str]]], *,
                     steps: int = 300, lr: float = 0.03) -> tuple[Tensor, Tensor, list[float]]:  # fmt: skip
     """Fit (log_weight, text_bias) on labelled sets {name: (activations (K, P), K instructions)}.
 
-    ``scorer`` is an uncalibrated :class:`~.offline_scorer.OfflineScorer` (posecode space, no prior);
+    ``scorer`` is an :class:`~.offline_scorer.OfflineScorer` in posecode space (its prior applies; its own
+    calibration, if any, does not: the fit starts from the captioner's weights and no text bias);
     ``activations`` are its captioner's for each set's frames, row i labelled with instruction i.
     Mirror-image posecodes share their values (:func:`mirror_groups`). Full-batch Adam from zero, so
     the result is deterministic. Returns the two vectors and the loss at each step."""

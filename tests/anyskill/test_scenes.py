@@ -184,7 +184,8 @@ def test_train_text_in_a_scene_end_to_end_on_the_cpu(tmp_path):
     out = tmp_path / "ball"
     main(["train-text", "kick the ball", "--scene", "ball", "--device", "cpu", "--scorer", "offline", "--num-envs", "2",
           "--iterations", "2", "--run-dir", str(out), "--projection", "--projection-warmup", "1",
-          "--projection-check-every", "2", "--set", "actor.hidden_dims=[16]", "--set", "critic.hidden_dims=[16]"])
+          "--projection-check-every", "2", "--set", "actor.hidden_dims=[16]", "--set", "critic.hidden_dims=[16]",
+          "--init", "spread"])  # the best-clip screening of the shipped LLC's 93 clips in 2 worlds takes minutes
     run = json.loads((out / "text_run.json").read_text())
     assert run["scene"]["object"] == "ball"
     assert "ball phrases" in json.loads((out / "scores.json").read_text())["scorer"]

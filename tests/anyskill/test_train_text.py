@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
+import pytest
 import torch
 
 from anyskill.envs import EnvConfig, HLCEnv, HumanoidEnv
@@ -47,6 +47,9 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     length = states["episode_length_hlc_steps"]
     assert (states["num_frames"] > 5 * (length - 1)).all() and (states["num_frames"] <= 5 * length).all()
     assert states["num_frames"].max() < states["body_pos"].shape[1]
+    # the GIF's world has the highest score with the steps after a fall as 0
+    valid = np.arange(states["similarity"].shape[1])[None, :] <= length[:, None]
+    assert saved["best_world"] == int((states["similarity"] * valid).sum(1).argmax())
     for name in ("best_episode.gif", "curves.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
 
@@ -116,6 +119,48 @@ def test_baselines_score_random_and_single_clip_latents():
     assert {tuple(llc.latents[i].tolist()) for i in (0, 2, 4, 6)} <= tried
 
 
+class LatentAxisScorer(HeadHeightScorer):
+    """Similarity grows with the last latent's coordinate ``axis``: the clip whose latent is that axis scores best."""
+
+    def __init__(self, llc, axis):
+        self.llc, self.axis = llc, axis
+
+    def agent_features(self, env):
+        x = self.llc.seen[-1][:, self.axis] if self.llc.seen else torch.zeros(env.num_envs)
+        return torch.stack([x, torch.ones_like(x)], dim=-1)
+
+
+@pytest.mark.parametrize("worlds", [3, 9])  # fewer worlds than clips (batches), more (several starts per clip)
+def test_screening_finds_the_clip_latent_the_scorer_prefers(worlds):
+    from anyskill.learning.train_text import screen_clip_latents
+
+    llc = CountingLLC()
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=worlds, device="cpu"), reset_mode="default", episode_length=20))
+    env = HLCEnv(base, llc, LatentAxisScorer(llc, axis=4), "x")  # axis 4: the first latent of clip 2
+    out = screen_clip_latents(env, hlc_steps=2, progress=False)
+    assert out["best_clip"] == "clip2" and out["starts_per_clip"] == max(1, worlds // 4)
+    torch.testing.assert_close(out["best_latent"], llc.latents[4])
+    assert [r["clip"] for r in out["top"]][0] == "clip2" and len(out["top"]) == 4
+    assert out["top"][0]["score"] > out["top"][1]["score"]
+    first_latents = {tuple(llc.latents[i].tolist()) for i in (0, 2, 4, 6)}
+    assert {tuple(row.tolist()) for z in llc.seen for row in z} == first_latents  # only the clips' first latents
+
+
+def test_an_initial_latent_is_where_the_policy_mean_starts():
+    from anyskill.learning.runner import AtomicRunner
+    from anyskill.learning.train_text import init_actor_at_latent, scale_actor_mean_init
+
+    env = _stand_in_env(2)
+    runner = AtomicRunner(env, _tiny_cfg(2, save_interval=100, hidden=8), log_dir=None, device="cpu")
+    scale_actor_mean_init(runner, 0.01)
+    z = torch.nn.functional.normalize(torch.arange(1.0, D + 1), dim=-1)
+    init_actor_at_latent(runner, z)
+    mean = runner.get_inference_policy(device="cpu")(env.get_observations())
+    assert torch.nn.functional.cosine_similarity(mean, z.expand_as(mean)).min() > 0.99
+    with pytest.raises(ValueError, match="shape"):
+        init_actor_at_latent(runner, torch.ones(D + 1))
+
+
 class TestCommand:
     def test_missing_llc_is_explained(self, tmp_path, capsys):
         import pytest
@@ -161,7 +206,10 @@ class TestCommand:
         out = tmp_path / "text"
         main(["train-text", "raise both arms", "--device", "cpu", "--llc", str(llc), "--scorer", "offline",
               "--num-envs", "2", "--iterations", "2", "--run-dir", str(out), "--projection", "--projection-warmup", "1",
-              "--projection-check-every", "2"])
+              "--projection-check-every", "2"])  # the default --init best-clip screens the two clips first
+        screening = json.loads((out / "latent_screening.json").read_text())
+        assert screening["best_clip"] in motions.clip_names and len(screening["top"]) == 2
+        assert json.loads((out / "text_run.json").read_text())["init"] == "best-clip"
         scores = json.loads((out / "scores.json").read_text())
         assert scores["text"] == "raise both arms" and "offline" in scores["scorer"]
         for name in ("best_episode.gif", "curves.png", "states.npz", "model_1.pt", "projection.pt"):
