@@ -109,8 +109,8 @@ _HLC_ARGS = ("w_text", "w_latent", "alive_bonus", "manifold_temperature", "seed"
 def _cmd_train_text(args) -> None:
     import torch
 
-    from .learning.train_text import (build_text_env, default_projection_warmup, evaluate_text_policy,
-                                      make_hlc_train_cfg, choose_initial_latent, train_text)
+    from .learning.train_text import (build_text_env, choose_initial_latent, default_projection_warmup,
+                                      evaluate_text_policy, make_hlc_train_cfg, train_text)
     from .overrides import apply_overrides
 
     torch.manual_seed(args.seed)  # the networks' init and the policy's noise; the starts stay the env's

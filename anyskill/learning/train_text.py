@@ -135,11 +135,16 @@ def make_hlc_train_cfg(*, num_steps_per_env: int = 16, save_interval: int = 100)
     }
 
 
+def _actor_output_layer(runner) -> torch.nn.Linear:
+    """The last linear layer of the actor's MLP: its output is the action mean."""
+    return [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+
+
 @torch.no_grad()
 def scale_actor_mean_init(runner, scale: float) -> None:
     """Multiply the actor's output layer (weights and bias) by ``scale``: 1 leaves rsl-rl's init."""
     if scale != 1.0:
-        last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last = _actor_output_layer(runner)
         last.weight.mul_(scale)
         last.bias.mul_(scale)
 
@@ -155,7 +160,7 @@ def init_actor_at_latent(runner, z: torch.Tensor, norm: float = 1.0) -> None:
     """Set the actor's output bias to ``norm * z`` (z unit): with the output weights scaled down
     (:func:`scale_actor_mean_init`) every world's mean latent starts at z, and the action noise
     (std 0.1 per dim, norm ~0.8 over 64 dims) explores around it."""
-    last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    last = _actor_output_layer(runner)
     if z.shape != last.bias.shape:
         raise ValueError(f"initial latent has shape {tuple(z.shape)}, the actor outputs {tuple(last.bias.shape)}")
     last.bias.copy_(norm * torch.nn.functional.normalize(z.float(), dim=-1).to(last.bias.device))
@@ -168,6 +173,24 @@ def _clip_first_latents(env) -> tuple[torch.Tensor, torch.Tensor]:
     return clips, torch.stack([torch.nonzero(clip_ids == c)[0, 0] for c in clips])
 
 
+def _hold_latents(env, latent_index: torch.Tensor, steps: int | None = None, progress: str | None = None) -> dict:
+    """Slot i holds ``env.llc_latents[latent_index[i]]`` for a whole episode (:func:`run_text_episode`,
+    ``steps`` long), in batches of the env's worlds (a batch's spare worlds repeat its first latent
+    and are dropped); returns each slot's ``score``, ``score_falls_as_zero``, ``lengths`` and ``fell``.
+    ``progress``: a progress bar over the batches with that title."""
+    from tqdm import tqdm
+
+    n, keys = env.num_envs, ("score", "score_falls_as_zero", "lengths", "fell")
+    parts = {key: [] for key in keys}
+    for lo in tqdm(range(0, len(latent_index), n), desc=progress, unit="batch", disable=progress is None):
+        idx = latent_index[lo : lo + n]
+        z = env.llc_latents[torch.cat([idx, idx[:1].expand(n - len(idx))])]
+        ep = run_text_episode(env, lambda obs, step: z, steps=steps)
+        for key in keys:
+            parts[key].append(ep[key][: len(idx)])
+    return {key: torch.cat(v) for key, v in parts.items()}
+
+
 @torch.no_grad()
 def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict:
     """Score every clip's first LLC latent for the env's text: world w holds clip w mod K's latent
@@ -177,20 +200,12 @@ def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict
 
     Returns ``best_latent`` (D,), ``best_clip`` (name), ``best_score``, ``hlc_steps``,
     ``starts_per_clip`` and ``top`` (the five best clips with their scores)."""
-    from tqdm import tqdm
-
     clips, firsts = _clip_first_latents(env)
-    k, n = len(firsts), env.num_envs
-    reps = max(1, n // k)
-    order = firsts.repeat(reps)  # the latent index of every screening slot
-    sums = torch.zeros(k, device=env.device)
-    for lo in tqdm(range(0, len(order), n), desc=f"screening {k} clip latents", unit="batch", disable=not progress):
-        idx = order[lo : lo + n]
-        z = env.llc_latents[torch.cat([idx, idx[:1].expand(n - len(idx))])]
-        ep = run_text_episode(env, lambda obs, step: z, steps=hlc_steps)
-        slot = torch.arange(lo, lo + len(idx), device=env.device) % k
-        sums.index_add_(0, slot, ep["score_falls_as_zero"][: len(idx)])
-    scores = sums / reps
+    k = len(firsts)
+    reps = max(1, env.num_envs // k)
+    held = _hold_latents(env, firsts.repeat(reps), steps=hlc_steps,  # slot r * k + c: clip c, start r
+                         progress=f"screening {k} clip latents" if progress else None)
+    scores = held["score_falls_as_zero"].view(reps, k).mean(0)
     env.reset()
     names = getattr(env.llc, "clip_names", None)
     name = lambda i: names[int(clips[i])] if names else int(clips[i])  # noqa: E731
@@ -409,15 +424,8 @@ def text_baselines(env) -> dict:
 
     rand = run_text_episode(env, random_latent)
     clips, firsts = _clip_first_latents(env)
-    scores, lengths, fell = [], [], []
-    for lo in range(0, len(firsts), env.num_envs):
-        idx = firsts[lo : lo + env.num_envs]
-        z = pool[torch.cat([idx, idx[:1].expand(env.num_envs - len(idx))])]
-        ep = run_text_episode(env, lambda obs, step: z)
-        scores.append(ep["score"][: len(idx)])
-        lengths.append(ep["lengths"][: len(idx)])
-        fell.append(ep["fell"][: len(idx)])
-    scores, lengths, fell = torch.cat(scores), torch.cat(lengths), torch.cat(fell)
+    held = _hold_latents(env, firsts)
+    scores, lengths, fell = held["score"], held["lengths"], held["fell"]
     k = int(scores.argmax())
     best_clip = int(clips[k])
     names = getattr(env.llc, "clip_names", None)
