@@ -150,6 +150,7 @@ class BatchRenderer:
         # one world's bodies in their authored pose: what render_poses draws for bodies it is not given
         self._authored_body_q = torch.as_tensor(sim.model.body_q.numpy()[: sim.bodies_per_world], device=self.torch_device)
         self._buffers: dict[str, wp.array] | None = None
+        self._torch_stream: wp.Stream | None = None
         self.hit_shape: torch.Tensor | None = None
         self.camera_pose: torch.Tensor | None = None
 
@@ -250,7 +251,14 @@ class BatchRenderer:
         wrote their inputs and before those that read the images (HumanoidEnv makes it Warp's stream)."""
         if self.torch_device.type != "cuda":
             return contextlib.nullcontext()
-        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.torch_device)))
+        current = torch.cuda.current_stream(self.torch_device)
+        if current.cuda_stream == wp.get_stream(self.device).cuda_stream:
+            return contextlib.nullcontext()  # one stream already (HumanoidEnv's)
+        # a Warp wrapper of a stream Warp already knows unregisters it when freed (a later graph capture
+        # then fails with "unknown stream"): wrap each foreign torch stream once and keep the wrapper
+        if self._torch_stream is None or self._torch_stream.cuda_stream != current.cuda_stream:
+            self._torch_stream = wp.stream_from_torch(current)
+        return wp.ScopedStream(self._torch_stream)
 
     def _render(self, body_q: wp.array, shape_count: int) -> torch.Tensor:
         n = body_q.shape[0]

@@ -166,6 +166,7 @@ class HumanoidSim:
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
         self.views = self._views(self.state_0)
+        self._state_views = {id(self.state_0): self.views, id(self.state_1): self._views(self.state_1)}
         n = self.num_worlds
         self.joint_target_q = self.control.joint_target_q.reshape((n, self.coords_per_world))
         self.joint_f = self.control.joint_f.reshape((n, self.dofs_per_world))
@@ -252,6 +253,12 @@ class HumanoidSim:
             body_q=state.body_q.reshape((n, self.bodies_per_world)),
             body_qd=state.body_qd.reshape((n, self.bodies_per_world)),
         )
+
+    def latest_views(self) -> _Views:
+        """Views of the state the next solver step starts from. Between the substeps of :meth:`simulate`
+        that is the other buffer every second substep; :attr:`views` (the buffer whole control steps
+        end in) is only right before and after."""
+        return self._state_views[id(self.state_0)]
 
     def index_arrays(self) -> dict[str, wp.array]:
         """Canonical -> simulator index maps on the device: body_index (B), dof_q_index, dof_qd_index (D)."""

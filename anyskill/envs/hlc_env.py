@@ -106,6 +106,7 @@ class HLCEnv(VecEnv):
         self.text = text
         self.text_features = F.normalize(self.scorer.text_features([text]).to(self.device).float(), dim=-1)  # (1, D)
         self.similarity = self._similarity()[1]
+        self._drop_baseline = self.similarity.clone()  # what the next step's similarity is compared with
 
     def body_poses(self) -> torch.Tensor:
         """(N, bodies, 7) canonical body origins and rotations (xyzw) of every world, world frame (with a
@@ -153,6 +154,7 @@ class HLCEnv(VecEnv):
         self._episode_length.zero_()
         self.drop_count.zero_()
         self.similarity.copy_(self._similarity()[1])
+        self._drop_baseline.copy_(self.similarity)
         self.text_reward.reset(torch.arange(self.num_envs, device=self.device))
         return self.get_observations()
 
@@ -181,7 +183,7 @@ class HLCEnv(VecEnv):
         r_text = torch.where(done, torch.zeros_like(r_text), r_text)
         z_hat = self.nearest_llc_latent(z)
         reward = c.w_text * r_text + c.w_latent * torch.exp(-4.0 * (z - z_hat).norm(dim=-1)) + c.alive_bonus * (~fell).float()
-        dropped = (sim < self.similarity) & ~done
+        dropped = (sim < self._drop_baseline) & ~done
         self.drop_count.copy_(torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count)))
         self._episode_length += 1
         if c.early_termination:
@@ -192,10 +194,14 @@ class HLCEnv(VecEnv):
             if cut.numel():
                 self.env.reset(cut)
                 done[cut] = True
-                sim[cut] = self._similarity()[1][cut]
         self._episode_length[done] = 0
         self.drop_count[done] = 0
         self.similarity.copy_(sim)
+        # scoring the cut worlds' new starts would render and encode every world again (with 1024 worlds
+        # some are cut nearly every step): their first step compares with nothing, so cannot drop
+        self._drop_baseline.copy_(sim)
+        if c.early_termination and cut.numel():
+            self._drop_baseline[cut] = float("-inf")
         extras = {"time_outs": timeout, "fell": fell, "llc_steps_in_episode": in_episode, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
         drift = getattr(self.scorer, "drift_cosine", None)
         if drift is not None:  # the state projection's agreement with the real scorer, when it was last checked

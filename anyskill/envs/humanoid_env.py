@@ -173,10 +173,10 @@ class HumanoidEnv(VecEnv):
         )
 
     def _apply_torques(self) -> None:
-        s, i = self.sim, self.idx
+        i, v = self.idx, self.sim.latest_views()  # runs between substeps: the state being stepped
         pd_control.launch_pd_torques(
             self.actions, self.action_offset, self.action_scale, i["dof_q_index"], i["dof_qd_index"],
-            self.dof_ke, self.dof_kd, self.dof_effort_limit, s.views.joint_q, s.views.joint_qd, s.joint_f,
+            self.dof_ke, self.dof_kd, self.dof_effort_limit, v.joint_q, v.joint_qd, self.sim.joint_f,
         )
 
     def _control_step(self) -> None:

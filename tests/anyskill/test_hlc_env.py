@@ -105,6 +105,21 @@ class TestHLCEnv:
         assert not extras["fell"].any() and not extras["time_outs"].any()  # cut by the rule, not a fall
         assert (env.drop_count == 0).all() and (env.episode_length_buf == 0).all()
 
+    def test_a_cut_world_is_scored_once_per_step_and_starts_counting_afresh(self, base):
+        """The rule's reset does not score every world again (a render + encode on a GPU): the cut
+        world's first step compares with nothing, so its count restarts one step later."""
+        falling = [torch.tensor([[10.0 - k, 1.0]] * N) for k in range(20)]
+        scorer = HeadHeightScorer(list(falling))
+        env = HLCEnv(base, CountingLLC(), scorer, "x", HLCConfig(drop_reset_prob=1.0))
+        left = len(scorer.values)
+        for _ in range(8):
+            env.step(torch.ones(N, D))
+        assert len(scorer.values) == left - 8  # one scoring per step, the cut step included
+        env.step(torch.ones(N, D))
+        assert (env.drop_count == 0).all()  # the step after the cut is no drop
+        env.step(torch.ones(N, D))
+        assert (env.drop_count == 1).all()
+
     def test_no_similarity_reset_without_early_termination(self, base):
         falling = [torch.tensor([[10.0 - k, 1.0]] * N) for k in range(20)]
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(list(falling)), "x", HLCConfig(early_termination=False))

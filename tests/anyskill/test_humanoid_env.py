@@ -102,6 +102,14 @@ class TestStepping:
             env.step(torch.rand(4, env.num_actions, generator=gen) * 2 - 1)
         assert env.divergence_total() == 0
 
+    def test_explicit_torques_read_the_state_of_each_substep(self):
+        """The solver swaps its two states every substep: the torque kernel must read the one being stepped."""
+        env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu", pd_mode=PDMode.EXPLICIT), reset_mode="default"))
+        sim, seen = env.sim, []
+        sim.simulate(pre_substep=lambda: seen.append(sim.latest_views().joint_q.ptr == sim.state_0.joint_q.ptr))
+        assert len(seen) == sim.substeps >= 2 and all(seen)
+        assert sim.latest_views().joint_q.ptr == sim.views.joint_q.ptr  # whole control steps end in `views`
+
 
 class TestScenes:
     def test_resets_pose_the_humanoid_of_every_world_with_a_free_scene_object(self, tmp_path, motion_lib):
