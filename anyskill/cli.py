@@ -135,9 +135,10 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
-               "init": args.init}
+               "init": args.init, **_scorer_reading(env.scorer, env.text)}
     write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
+    _print_scorer_reading(run_cfg)
     budget = _seconds(args.max_minutes)
     init_latent, screening = choose_initial_latent(env, args.init)
     if screening is not None:
@@ -154,6 +155,27 @@ def _cmd_train_text(args) -> None:
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+
+
+def _scorer_reading(scorer, text: str) -> dict:
+    """What the offline scorer takes the text to ask for: its top posecodes and how well the text is
+    grounded in its vocabulary (nothing for CLIP, which reads any text)."""
+    if not hasattr(scorer, "grounding"):
+        return {}
+    return {"scorer_reading": [[p, round(w, 3)] for p, w in scorer.phrase_relevance(text, top=4)],
+            "scorer_grounding": round(scorer.grounding(text), 3)}
+
+
+def _print_scorer_reading(run_cfg: dict) -> None:
+    from .rewards.offline_scorer import GROUNDING_MIN
+
+    if "scorer_reading" not in run_cfg:
+        return
+    print("the offline scorer reads it as: " + "; ".join(f"{p} ({w:.2f})" for p, w in run_cfg["scorer_reading"]))
+    if run_cfg["scorer_grounding"] < GROUNDING_MIN:
+        print(f"warning: {run_cfg['text']!r} names no pose, body part or activity the offline scorer knows (closest "
+              f"cosine {run_cfg['scorer_grounding']:.2f} < {GROUNDING_MIN}): its reward will be close to noise; "
+              "describe the pose, or give CLIP weights (--clip-checkpoint)")
 
 
 def _cmd_enhance_text(args) -> None:
@@ -397,6 +419,21 @@ def _cmd_render_motion(args) -> None:
     print(f"wrote {out} ({images.shape[0]} frames, {args.batch} worlds per batch, {device})")
 
 
+def _quiet_warp() -> None:
+    """Warp logs every module it loads (dozens of lines per run); keep its warnings and say once when the
+    kernel cache is cold, since the first run then compiles for minutes in silence. ANYSKILL_WARP_VERBOSE=1
+    keeps Warp's own log."""
+    import warp as wp
+
+    if os.environ.get("ANYSKILL_WARP_VERBOSE", "") not in ("", "0"):
+        return
+    wp.config.log_level = wp.LOG_WARNING
+    wp.init()
+    cache = Path(wp.config.kernel_cache_dir or "")
+    if wp.config.cache_kernels and (not cache.is_dir() or not any(cache.iterdir())):
+        print(f"first run: Warp compiles its kernels (1-4 minutes, once; cached in {cache})", flush=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="anyskill", description="open-vocabulary physical skills for simulated humanoids")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -569,6 +606,7 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_cmd_render_motion)
 
     args = parser.parse_args(argv)
+    _quiet_warp()
     if getattr(args, "out", None) is None and args.command == "view-motion":
         args.out = f"runs/motions/{Path(args.clip).stem}{'_sim' if args.sim else ''}.gif"
     try:

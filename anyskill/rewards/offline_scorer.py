@@ -78,6 +78,8 @@ ACTIVITIES_PATH = DEVSET_PATH.with_name("activity_poses.json")
 """Activities (golf swing, cartwheel, boxing...) and the posecodes of their typical pose: see :func:`load_activities`."""
 CALIBRATION_PATH = DEVSET_PATH.with_name("posecode_calibration.json")
 """Per-posecode agent weights and text biases fitted to the labelled sets: see :mod:`.scorer_calibration`."""
+GROUNDING_MIN = 0.4
+"""Below this :meth:`OfflineScorer.grounding` a text names nothing the scorer can see (train-text warns)."""
 OBJECT_GATE = (0.3, 0.6)
 """Cosine of a clause to "the <noun>" at which a scene's object phrases start to count, and count fully."""
 OBJECT_WEIGHT = 2.0
@@ -563,6 +565,16 @@ class OfflineScorer:
             f = self.text_embeddings([text])[0] @ self.phrase_embeddings.T
         vals, idx = f.topk(min(top, f.shape[0]))
         return [(self.captioner.phrases[j], float(v)) for v, j in zip(vals.tolist(), idx.tolist()) if v > 0]
+
+    def grounding(self, text: str) -> float:
+        """How close a text comes to anything this scorer can see: MiniLM's best cosine to a posecode
+        phrase or a lexicon activity. Every instruction of the labelled sets reaches 0.42 (median 0.72);
+        "make a sandwich" reaches 0.26, "12345" 0.18: below :data:`GROUNDING_MIN` the reward is noise."""
+        emb = self.text_embeddings(split_clauses(text) or [text])
+        best = (emb @ self.phrase_embeddings.T).max()
+        if self.activities:
+            best = torch.maximum(best, self.best_activity(emb)[0].max())
+        return float(best)
 
     @staticmethod
     def similarity(agent_features: Tensor, text_features: Tensor) -> Tensor:

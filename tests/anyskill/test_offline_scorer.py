@@ -398,6 +398,17 @@ class TestMiniLM:
         assert "standing on the left leg" in top and "arms stretched out to the sides" in top
         assert "standing on the right leg" not in top
 
+    def test_texts_about_no_pose_are_told_apart(self):
+        """train-text warns below GROUNDING_MIN: every labelled instruction is above it, chatter below."""
+        from anyskill.rewards.offline_scorer import GROUNDING_MIN
+
+        sc = OfflineScorer(embedder=TestMiniLM._encoder())
+        for text in ("raise both arms", "swing a golf club", "kick the white ball", "lower your chest all the way to the floor"):
+            assert sc.grounding(text) > GROUNDING_MIN, text
+        for text in ("make a sandwich", "12345", "write an email"):
+            assert sc.grounding(text) < GROUNDING_MIN, text
+        assert sc.grounding("write an email and then raise your arms") > GROUNDING_MIN  # the best clause counts
+
     _enc = None
 
     @staticmethod
