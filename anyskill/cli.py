@@ -135,7 +135,7 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
-               "init": args.init, **_scorer_reading(env.scorer, env.text)}
+               "init": args.init, "select_every": args.select_every, **_scorer_reading(env.scorer, env.text)}
     write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     _print_scorer_reading(run_cfg)
@@ -151,7 +151,12 @@ def _cmd_train_text(args) -> None:
     runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
                         projection_refit_every=args.projection_refit_every,
-                        max_seconds=budget, init_latent=init_latent)
+                        max_seconds=budget, init_latent=init_latent, select_every=args.select_every)
+    if runner.selection is not None:
+        sel = runner.selection.as_dict()
+        print(f"kept the policy after {sel['kept_iteration']} iterations: score {sel['kept_score_falls_as_zero']} (steps "
+              f"after a fall as 0) on the selection starts, against {sel['history'][-1]['score_falls_as_zero']} after "
+              f"the last: {run_dir / 'selection.json'}, model_best.pt")
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
@@ -247,7 +252,8 @@ def _cmd_eval_text(args) -> None:
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{cfg_path} not found: {run_dir} is not a train-text run folder")
     cfg = json.loads(cfg_path.read_text())
-    ckpt = Path(args.checkpoint) if args.checkpoint else latest_checkpoint(run_dir)
+    ckpt = Path(args.checkpoint) if args.checkpoint else (
+        run_dir / "model_best.pt" if (run_dir / "model_best.pt").is_file() else latest_checkpoint(run_dir))
     if ckpt is None:
         raise FileNotFoundError(f"no model_*.pt in {run_dir}")
     env, renderer, scorer_name, _ = build_text_env(
@@ -483,6 +489,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 1024 on GPU, 16 on CPU)")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--max-minutes", type=float, default=None, help="end training after this wall time (checkpoint kept)")
+    p.add_argument("--select-every", type=int, default=25,
+                   help="score the policy on other starts than the evaluation's at the start, every k iterations "
+                        "and at the end, and keep the best (model_best.pt, selection.json); 0 keeps the last")
     p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a key of the HLC's rsl-rl config, e.g. --set actor.distribution_cfg.init_std=0.1")
@@ -495,9 +504,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="also write the results as JSON here")
     p.set_defaults(func=_cmd_enhance_text)
 
-    p = sub.add_parser("eval-text", help="re-score a train-text run (its newest checkpoint) into RUN/eval")
+    p = sub.add_parser("eval-text", help="re-score a train-text run (the policy it kept) into RUN/eval")
     p.add_argument("run", help="the run folder train-text wrote")
-    p.add_argument("--checkpoint", default=None, help="a model_*.pt (default: the newest in RUN)")
+    p.add_argument("--checkpoint", default=None, help="a model_*.pt (default: RUN's model_best.pt, else the newest)")
     p.add_argument("--scorer", default=None, choices=("auto", "clip", "offline"), help="default: the run's")
     p.add_argument("--text", default=None, help="score against this instruction instead of the one the run was trained on")
     p.add_argument("--clip-checkpoint", default=None)

@@ -235,10 +235,15 @@ class HumanoidEnv(VecEnv):
         rewards = torch.zeros(self.num_envs, device=self.device)
         return self.get_observations(), rewards, dones, extras
 
-    def restart_reset_sampling(self) -> None:
+    def restart_reset_sampling(self, offset: int = 0) -> None:
         """Make the next resets draw the same starts as the first ones after construction (world w's
-        n-th reset from then on is the same every time): for evaluations that compare policies."""
-        self.reset_counter.zero_()
+        n-th reset from then on is the same every time): for evaluations that compare policies.
+        ``offset`` > 0 gives another such family of starts (the reset RNG is keyed by this counter)."""
+        self.reset_counter.fill_(int(offset))
+
+    def reset_sampling_position(self) -> int:
+        """Where the reset RNG's counter is (to go back to it with ``restart_reset_sampling``)."""
+        return int(self.reset_counter.numpy()[0])
 
     def divergence_total(self) -> int:
         """Worlds reset for numerical divergence since the env was built (reads the device counter)."""

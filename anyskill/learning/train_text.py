@@ -236,13 +236,90 @@ def default_projection_warmup(iterations: int) -> int:
     return max(1, iterations // 5)
 
 
+SELECTION_STARTS = 100_000
+"""Reset-RNG offset of the starts on which ``train_text`` picks the policy it keeps: not the starts of
+the reported scores (offset 0), so those do not measure the very thing the pick maximised."""
+
+
+class PolicySelection:
+    """Keeps the actor that scores best with the steps after a fall as 0 (a deterministic episode from
+    :data:`SELECTION_STARTS`) among the initial policy and every ``every``-th iteration's.
+
+    With 16 worlds (a CPU run) the PPO updates are noisy: the policy's score moves by several points
+    from one checkpoint to the next and can end below where it started (the screened clip latent)."""
+
+    def __init__(self, every: int, scorer):
+        self.every, self.scorer = every, scorer
+        self.history: list[dict] = []
+        self.best_score: float | None = None
+        self.best_iteration: int | None = None
+        self.best_actor: dict | None = None
+
+    @torch.no_grad()
+    def __call__(self, runner, hlc_env, iteration: int, run_dir: Path) -> None:
+        import copy
+
+        base, current = hlc_env.env, hlc_env.scorer
+        position = base.reset_sampling_position()
+        hlc_env.scorer = self.scorer  # the real scorer, also while training runs on the projection
+        try:
+            policy = runner.get_inference_policy(device=hlc_env.device)
+            ep = run_text_episode(hlc_env, lambda obs, step: policy(obs), starts=SELECTION_STARTS)
+        finally:
+            hlc_env.scorer = current
+            base.restart_reset_sampling(position)  # training's starts go on as if nothing happened
+            hlc_env.reset()
+        score = float(ep["score_falls_as_zero"].mean())
+        self.history.append({"iteration": iteration, "score_falls_as_zero": round(score, 3),
+                             "fall_rate": float(ep["fell"].float().mean())})
+        if runner.logger.writer is not None:
+            runner.logger.writer.add_scalar("Selection/score_falls_as_zero", score, iteration)
+        if self.best_score is None or score > self.best_score:
+            self.best_score, self.best_iteration = score, iteration
+            self.best_actor = copy.deepcopy(runner.alg.save()["actor_state_dict"])
+            runner.save(str(run_dir / "model_best.pt"), infos={"selection": self.history[-1]})
+
+    def keep_best(self, runner) -> None:
+        """Put the best actor back into ``runner`` (what evaluation and inference then use)."""
+        if self.best_actor is not None:
+            runner.alg.load({"actor_state_dict": self.best_actor}, {"actor": True}, strict=True)
+
+    def as_dict(self) -> dict:
+        return {"every": self.every, "starts": SELECTION_STARTS, "kept_iteration": self.best_iteration,
+                "kept_score_falls_as_zero": None if self.best_score is None else round(self.best_score, 3),
+                "history": self.history}
+
+
+class _ChunkedLearn:
+    """``runner.learn`` in pieces that end at the selection's iterations (checkpoints there that are not
+    on ``save_interval`` are removed again: rsl-rl saves at the end of every ``learn``)."""
+
+    def __init__(self, runner, hlc_env, run_dir: Path, iterations: int, selection: PolicySelection | None):
+        self.runner, self.hlc_env, self.run_dir, self.total, self.selection = runner, hlc_env, run_dir, iterations, selection
+        self.done = 0
+
+    def __call__(self, n: int, init_at_random_ep_len: bool = False) -> None:
+        while n > 0:
+            k = n if self.selection is None else min(n, self.selection.every - self.done % self.selection.every)
+            if self.done:
+                self.runner.current_learning_iteration += 1
+            self.runner.learn(k, init_at_random_ep_len=init_at_random_ep_len and self.done == 0)
+            self.done += k
+            n -= k
+            it = self.runner.current_learning_iteration
+            if self.done < self.total and it % self.runner.cfg["save_interval"]:
+                (self.run_dir / f"model_{it}.pt").unlink(missing_ok=True)
+            if self.selection is not None and self.done % self.selection.every == 0:
+                self.selection(self.runner, self.hlc_env, self.done, self.run_dir)
+
+
 class _TimeUp(Exception):
     """Raised after the PPO update in which ``max_seconds`` ran out."""
 
 
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
                projection_warmup: int | None = None, projection_check_every: int = 10, projection_refit_every: int = 10,
-               max_seconds: float | None = None, init_latent: torch.Tensor | None = None):
+               max_seconds: float | None = None, init_latent: torch.Tensor | None = None, select_every: int = 0):
     """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner,
     whose ``text_history`` lists (seconds, iteration, mean similarity) after every update.
 
@@ -258,6 +335,9 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     The env's real scorer is put back at the end, so evaluation measures the same way.
     ``init_latent`` (D,): the actor's mean latent starts there (:func:`init_actor_at_latent`, norm
     ``train_cfg["actor_init_latent_norm"]``) instead of near 0.
+    ``select_every`` > 0: the initial policy, every ``select_every``-th iteration's and the last are
+    scored (:class:`PolicySelection`), the best is saved as ``model_best.pt`` and is the runner's policy
+    on return (``runner.selection`` has the record); 0 keeps the last.
     """
     import time
 
@@ -295,13 +375,21 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     log = runner.logger.log
     runner.logger.log = log_then_check_time
     real_scorer = hlc_env.scorer
+    selection = PolicySelection(select_every, real_scorer) if select_every > 0 else None
+    runner.selection = selection
     try:
+        if selection is not None:
+            selection(runner, hlc_env, 0, run_dir)  # the start (with --init best-clip, the screened latent)
         _learn_phases(runner, hlc_env, run_dir, iterations, projection_warmup, projection_check_every,
-                      projection_refit_every)
+                      projection_refit_every, selection)
+        if selection is not None and selection.history[-1]["iteration"] != iterations:
+            selection(runner, hlc_env, iterations, run_dir)  # the last policy competes too
     except _TimeUp:
         it = runner.current_learning_iteration
         runner.save(str(run_dir / f"model_{it}.pt"))
         print(f"time budget of {max_seconds:.0f} s reached after iteration {it}: saved {run_dir / f'model_{it}.pt'}")
+        if selection is not None and selection.history[-1]["iteration"] != it + 1:
+            selection(runner, hlc_env, it + 1, run_dir)
     finally:
         bar.close()
         if hasattr(runner.logger.writer, "flush"):  # TensorBoard's writer only flushes every 10 s by itself
@@ -309,15 +397,20 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
         runner.alg.update = update
         runner.logger.log = log
         hlc_env.scorer = real_scorer
+    if selection is not None:
+        selection.keep_best(runner)
+        write_json_atomic(selection.as_dict(), run_dir / "selection.json")
     return runner
 
 
 def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every,
-                  projection_refit_every: int = 10) -> None:
+                  projection_refit_every: int = 10, selection: PolicySelection | None = None) -> None:
     """Plain training, or a warm-up with the real scorer, the projection fit, and training on it (refitted
-    every ``projection_refit_every`` iterations on the drift checks' real features; 0: never)."""
+    every ``projection_refit_every`` iterations on the drift checks' real features; 0: never); the
+    ``selection`` scores the policy every ``selection.every`` iterations."""
+    learn = _ChunkedLearn(runner, hlc_env, run_dir, iterations, selection)
     if not projection_warmup:
-        runner.learn(iterations, init_at_random_ep_len=True)
+        learn(iterations, init_at_random_ep_len=True)
         return
     from ..rewards.state_projection import CollectingScorer, ProjectionScorer, fit_state_projection
 
@@ -327,7 +420,7 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
     inputs = lambda env: hlc_env.get_observations()["policy"]  # noqa: E731
     collector = CollectingScorer(real_scorer, inputs=inputs)
     hlc_env.scorer = collector
-    runner.learn(warm, init_at_random_ep_len=True)
+    learn(warm, init_at_random_ep_len=True)
     model, stats = fit_state_projection(*collector.pairs())
     fits = [{"iteration": runner.current_learning_iteration, **stats}]
     print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
@@ -345,8 +438,7 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
     done = warm
     while done < iterations:
         chunk = min(projection_refit_every or iterations, iterations - done)
-        runner.current_learning_iteration += 1
-        runner.learn(chunk)
+        learn(chunk)
         done += chunk
         if proj.collector is not None and done < iterations:  # refit on the warm-up and every drift check so far
             proj.projection, stats = fit_state_projection(*collector.pairs(), init=proj.projection, epochs=5)
@@ -356,7 +448,7 @@ def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_wa
 
 @torch.no_grad()
 def run_text_episode(env, act, *, record: bool = False, similarity_termination: bool = False,
-                     steps: int | None = None) -> dict:
+                     steps: int | None = None, starts: int = 0) -> dict:
     """One episode in every world of an ``HLCEnv``: ``act(obs, step) -> latents (N, D)``. World w
     starts from the same state in every call (the env's first reset draws after construction).
 
@@ -364,7 +456,8 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     the similarity-drop rule is a training device, and scoring with it on would cut a policy's
     episode as soon as it drifts from the text, hiding what it does next
     (``similarity_termination=True`` keeps the env's rule, for comparison). ``steps`` cuts every
-    episode at that many HLC steps (the "full length" below is then ``steps``).
+    episode at that many HLC steps (the "full length" below is then ``steps``). ``starts``: which
+    fixed family of start states (0: the one every reported score uses; see :data:`SELECTION_STARTS`).
 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
     start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
@@ -375,13 +468,13 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     rule = env.cfg_hlc.early_termination
     env.cfg_hlc.early_termination = rule and similarity_termination
     try:
-        return _run_text_episode(env, act, record, steps)
+        return _run_text_episode(env, act, record, steps, starts)
     finally:
         env.cfg_hlc.early_termination = rule
 
 
-def _run_text_episode(env, act, record: bool, steps: int | None = None) -> dict:
-    env.env.restart_reset_sampling()  # every policy scored from the same starts
+def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: int = 0) -> dict:
+    env.env.restart_reset_sampling(starts)  # every policy scored from the same starts
     obs = env.reset()
     env.recorder = [env.body_poses()] if record else None
     sims, alive = [env.similarity.clone()], torch.ones(env.num_envs, dtype=torch.bool, device=env.device)

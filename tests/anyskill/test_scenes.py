@@ -187,6 +187,8 @@ def test_train_text_in_a_scene_end_to_end_on_the_cpu(tmp_path):
           "--projection-check-every", "2", "--set", "actor.hidden_dims=[16]", "--set", "critic.hidden_dims=[16]",
           "--init", "spread"])  # the best-clip screening of the shipped LLC's 93 clips in 2 worlds takes minutes
     run = json.loads((out / "text_run.json").read_text())
+    # the default selection scored the start and the last policy (the real scorer, not the projection)
+    assert [h["iteration"] for h in json.loads((out / "selection.json").read_text())["history"]] == [0, 2]
     assert run["scene"]["object"] == "ball"
     assert "ball phrases" in json.loads((out / "scores.json").read_text())["scorer"]
     states = np.load(out / "states.npz")

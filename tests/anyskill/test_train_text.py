@@ -83,6 +83,33 @@ def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
     assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt"]
 
 
+def test_the_policy_kept_is_the_best_scored_one_and_training_starts_are_untouched(tmp_path):
+    env = _stand_in_env(2, episode_length=10)
+    cfg = _tiny_cfg(2, save_interval=100, hidden=8)
+    runner = train_text(env, cfg, tmp_path / "run", iterations=5, progress=False, select_every=2)
+    sel = json.loads((tmp_path / "run" / "selection.json").read_text())
+    scores = [h["score_falls_as_zero"] for h in sel["history"]]
+    assert [h["iteration"] for h in sel["history"]] == [0, 2, 4, 5]  # the start, every 2nd, the last
+    assert sel["kept_score_falls_as_zero"] == max(scores) and sel["history"][scores.index(max(scores))]["iteration"] == sel["kept_iteration"]
+    best = torch.load(tmp_path / "run" / "model_best.pt", weights_only=False)["actor_state_dict"]
+    for k, v in runner.alg.save()["actor_state_dict"].items():  # the runner now holds the kept actor
+        torch.testing.assert_close(v, best[k])
+    # the pieces rsl-rl's learn() was called in left no extra checkpoints (save_interval 100: the first, the last)
+    assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt", "model_4.pt", "model_best.pt"]
+
+
+def test_selection_puts_the_reset_sampling_back(tmp_path):
+    from anyskill.learning.train_text import SELECTION_STARTS, PolicySelection
+    from anyskill.learning.runner import AtomicRunner
+
+    env = _stand_in_env(2, episode_length=10)
+    runner = AtomicRunner(env, _tiny_cfg(2, save_interval=100, hidden=8), log_dir=None, device="cpu")
+    env.env.restart_reset_sampling(7)
+    PolicySelection(1, env.scorer)(runner, env, 0, tmp_path)
+    # where training was, plus the one reset that hands training fresh starts after the episode
+    assert env.env.reset_sampling_position() == 8 and SELECTION_STARTS > 8
+
+
 def test_actor_mean_init_scale_shrinks_the_output_layer(tmp_path):
     from anyskill.learning.runner import AtomicRunner
     from anyskill.learning.train_text import scale_actor_mean_init
@@ -223,7 +250,7 @@ class TestCommand:
         out = tmp_path / "text"
         main(["train-text", "raise both arms", "--device", "cpu", "--llc", str(llc), "--scorer", "offline",
               "--num-envs", "2", "--iterations", "2", "--run-dir", str(out), "--projection", "--projection-warmup", "1",
-              "--projection-check-every", "2"])  # the default --init best-clip screens the two clips first
+              "--projection-check-every", "2", "--select-every", "0"])  # the default --init best-clip screens the two clips first
         screening = json.loads((out / "latent_screening.json").read_text())
         assert screening["best_clip"] in motions.clip_names and len(screening["top"]) == 2
         run = json.loads((out / "text_run.json").read_text())
@@ -231,6 +258,7 @@ class TestCommand:
         assert run["scorer_reading"][0][0] == "raising both arms above the head"
         scores = json.loads((out / "scores.json").read_text())
         assert scores["text"] == "raise both arms" and "offline" in scores["scorer"]
+        assert not (out / "selection.json").exists() and not (out / "model_best.pt").exists()  # the last policy kept
         for name in ("best_episode.gif", "curves.png", "states.npz", "model_1.pt", "projection.pt"):
             assert (out / name).is_file()
         assert json.loads((out / "projection.json").read_text())["pairs"] > 0
