@@ -607,7 +607,8 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     if logs is not None and any(logs.glob("events.out.tfevents*")):
         try:
             plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length",
-                                "Loss/value", "Policy/mean_std"], out_dir / "curves.png", title=f"HLC: {env.text}")
+                                "Loss/value", "Policy/mean_std", "Selection/score_falls_as_zero"], out_dir / "curves.png",
+                         title=f"HLC: {env.text}")
         except ValueError as exc:  # nothing logged yet (a run stopped in its first iteration)
             print(f"no curves.png: {exc}")
     return scores
