@@ -83,7 +83,7 @@ def test_time_budget_stops_after_the_first_update_with_a_checkpoint(tmp_path):
     assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt"]
 
 
-def test_the_policy_kept_is_the_best_scored_one_and_training_starts_are_untouched(tmp_path):
+def test_the_policy_kept_is_the_best_scored_one_and_the_pieces_leave_no_extra_checkpoints(tmp_path):
     env = _stand_in_env(2, episode_length=10)
     cfg = _tiny_cfg(2, save_interval=100, hidden=8)
     runner = train_text(env, cfg, tmp_path / "run", iterations=5, progress=False, select_every=2)
