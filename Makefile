@@ -7,7 +7,7 @@ export PYTHONUNBUFFERED := 1
 
 help:
 	@echo "make install | assets | test | bench-sim | bench-llc | view-motion CLIP=name [SIM=1] [OUT=file.gif] | render-motion CLIP=name"
-	@echo "     train-llc [LLC_ARGS=--resume] | eval-llc CKPT=... | train-text TEXT=... [SCENE=ball|door|chair|pillar] | eval-text RUN=..."
+	@echo "     train-llc [LLC_ARGS=--resume] | eval-llc CKPT=... | train-text TEXT=... [SCENE=ball|door|chair|pillar] [TEXT_ARGS=--resume] | eval-text RUN=..."
 	@echo "     bench-text | bench-render"
 	@echo "     enhance-text [TEXTS=file]"
 

@@ -98,6 +98,15 @@ def _seconds(minutes: float | None) -> float | None:
     return None if minutes is None else 60 * minutes
 
 
+def _set_aside(run_dir: Path) -> None:
+    """A new run in a folder that holds an earlier one: move that one to ``<folder>.prev<k>`` and say so."""
+    from .learning.runner import set_aside_previous_run
+
+    moved = set_aside_previous_run(run_dir)
+    if moved is not None:
+        print(f"{run_dir} held an earlier run: moved it to {moved} (--resume continues a run instead)")
+
+
 def _slug(text: str) -> str:
     keep = "".join(c if c.isalnum() else "_" for c in text.lower()).strip("_")
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
@@ -113,8 +122,13 @@ def _cmd_train_text(args) -> None:
                                       evaluate_text_policy, make_hlc_train_cfg, train_text)
     from .overrides import apply_overrides
 
-    torch.manual_seed(args.seed)  # the networks' init and the policy's noise; the starts stay the env's
     original = args.text
+    run_dir = Path(args.run_dir or f"runs/text/{_slug(original)}")
+    if args.resume:
+        _take_run_settings(args, run_dir)
+    else:
+        _set_aside(run_dir)
+    torch.manual_seed(args.seed)  # the networks' init and the policy's noise; the starts stay the env's
     if args.enhance:
         from .rewards.text_enhancement import enhance_instructions
 
@@ -127,7 +141,6 @@ def _cmd_train_text(args) -> None:
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start,
         hlc={k: getattr(args, k) for k in _HLC_ARGS}, scene=args.scene)
-    run_dir = Path(args.run_dir or f"runs/text/{_slug(original)}")
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
@@ -135,12 +148,14 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
-               "init": args.init, "select_every": args.select_every, **_scorer_reading(env.scorer, env.text)}
-    write_json_atomic(run_cfg, run_dir / "text_run.json")
+               "init": args.init, "select_every": args.select_every, "num_envs": env.num_envs,
+               **_scorer_reading(env.scorer, env.text)}
+    if not args.resume:  # a resumed run keeps the record of how it began
+        write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     _print_scorer_reading(run_cfg)
     budget = _seconds(args.max_minutes)
-    init_latent, screening = choose_initial_latent(env, args.init)
+    init_latent, screening = choose_initial_latent(env, "spread" if args.resume else args.init)  # resumed: weights loaded
     if screening is not None:
         if budget is not None:  # --max-minutes covers the screening too
             budget = max(1.0, budget - screening["seconds"])
@@ -151,7 +166,7 @@ def _cmd_train_text(args) -> None:
     runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
                         projection_refit_every=args.projection_refit_every,
-                        max_seconds=budget, init_latent=init_latent, select_every=args.select_every)
+                        max_seconds=budget, init_latent=init_latent, select_every=args.select_every, resume=args.resume)
     if runner.selection is not None:
         sel = runner.selection.as_dict()
         print(f"kept the policy after {sel['kept_iteration']} iterations: score {sel['kept_score_falls_as_zero']} (steps "
@@ -160,6 +175,25 @@ def _cmd_train_text(args) -> None:
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+
+
+def _take_run_settings(args, run_dir: Path) -> None:
+    """``train-text --resume``: the run's own settings from its ``text_run.json`` replace the command's (all but
+    --iterations, --max-minutes, --device and --num-envs), so the checkpoint continues with what it was trained on."""
+    path = run_dir / "text_run.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"--resume: {path} not found: {run_dir} holds no train-text run to continue")
+    cfg = json.loads(path.read_text())
+    began = cfg.get("original_text", cfg["text"])
+    if began != args.text:
+        raise ValueError(f"--resume: {run_dir} is a run of {began!r}, not {args.text!r} (--run-dir names another run)")
+    args.text, args.enhance = cfg["text"], False  # an --enhance run resumes on its rewrite
+    for key in ("llc", "scorer", "clip_checkpoint", "reward", "projection", "start", "init", "select_every", *_HLC_ARGS):
+        setattr(args, key, cfg.get(key, getattr(args, key)))  # runs from before an option: the command's value
+    args.no_early_termination = not cfg.get("early_termination", not args.no_early_termination)
+    args.set, args.scene = cfg.get("overrides"), _run_scene(cfg)
+    args.num_envs = args.num_envs or cfg.get("num_envs")
+    print(f"resuming {run_dir} with its own settings ({path})")
 
 
 def _scorer_reading(scorer, text: str) -> dict:
@@ -394,6 +428,8 @@ def _cmd_train_llc(args) -> None:
     if args.save_interval:
         train_cfg["save_interval"] = args.save_interval
     run_dir = Path(args.run_dir)
+    if not args.resume:
+        _set_aside(run_dir)
     overrides = args.set
     if args.resume and overrides is None and (run_dir / "config.json").is_file():  # a resumed run keeps its --set
         overrides = json.loads((run_dir / "config.json").read_text()).get("train", {}).get("overrides")
@@ -492,7 +528,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--select-every", type=int, default=25,
                    help="score the policy on other starts than the evaluation's at the start, every k iterations "
                         "and at the end, and keep the best (model_best.pt, selection.json); 0 keeps the last")
-    p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>")
+    p.add_argument("--run-dir", default=None, help="default: runs/text/<instruction>; an earlier run there is moved to "
+                                                    "<run-dir>.prev<k> unless --resume")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --run-dir from its newest model_*.pt with its own settings (text_run.json), "
+                        "up to --iterations in all")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a key of the HLC's rsl-rl config, e.g. --set actor.distribution_cfg.init_std=0.1")
     p.add_argument("--device", default=None)
@@ -620,6 +660,8 @@ def main(argv: list[str] | None = None) -> None:
         args.out = f"runs/motions/{Path(args.clip).stem}{'_sim' if args.sim else ''}.gif"
     try:
         args.func(args)
+    except KeyboardInterrupt:  # the trainers said what they saved
+        raise SystemExit(130) from None
     except (FileNotFoundError, ValueError) as exc:  # bad input, missing data or weights: one line, no traceback
         print(f"anyskill {args.command}: {exc}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -57,6 +57,7 @@ class CALM(PPO):
         self.policy_window_buffer = policy_window_buffer
         self.style_reward_scale = style_reward_scale
         self.progress = None  # an optional tqdm bar, advanced once per update
+        self.updates_done = 0  # updates finished in this process (what an interrupted run saves)
         self.deadline: float | None = None  # wall-clock time after which update() stops the run
         self.encoder = self.discriminator = self.calm_optimizer = self.motion = None
 
@@ -194,6 +195,7 @@ class CALM(PPO):
         loss_dict = super().update()
         loss_dict.update(self.calm_update())
         self._buffer_step = 0
+        self.updates_done += 1
         if self.progress is not None:
             self.progress.update(1)
         return loss_dict

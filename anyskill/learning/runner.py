@@ -3,7 +3,8 @@
 ``train_llc`` builds the humanoid env, the latent wrapper and the runner from plain configs
 (``tasks/llc_calm.py``), resumes from the newest checkpoint of the run folder when asked,
 and trains. Checkpoints are written to a temporary file and renamed, so a crash never leaves
-a truncated ``model_*.pt``.
+a truncated ``model_*.pt``; Ctrl-C saves the last finished iteration before it stops; a new run
+in a folder that holds an earlier one moves that one aside (:func:`set_aside_previous_run`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from rsl_rl.runners import OnPolicyRunner
 from ..atomic_io import write_json_atomic
 from ..paths import REPO_ROOT
 
-__all__ = ["AtomicRunner", "latest_checkpoint", "train_llc"]
+__all__ = ["AtomicRunner", "latest_checkpoint", "holds_a_run", "set_aside_previous_run", "train_llc"]
 
 
 class AtomicRunner(OnPolicyRunner):
@@ -36,6 +37,26 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
     """The ``model_<iteration>.pt`` with the highest iteration in ``run_dir`` (None if there is none)."""
     found = [(int(m.group(1)), p) for p in Path(run_dir).glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))]
     return max(found)[1] if found else None
+
+
+def holds_a_run(run_dir: str | Path) -> bool:
+    """Whether ``run_dir`` has outputs of a training run: checkpoints, TensorBoard events or a run config."""
+    d = Path(run_dir)
+    return d.is_dir() and any(any(d.glob(g)) for g in ("model_*.pt", "events.out.tfevents*", "text_run.json", "config.json"))
+
+
+def set_aside_previous_run(run_dir: str | Path) -> Path | None:
+    """Rename a ``run_dir`` that holds a run to ``<run_dir>.prev<k>`` (the first free k) and return the new
+    path (None if there was nothing to move): a new run would otherwise mix its logs and checkpoints
+    into the earlier run's, and ``--resume`` would pick the wrong newest checkpoint."""
+    d = Path(run_dir)
+    if not holds_a_run(d):
+        return None
+    k = 1
+    while (moved := d.with_name(f"{d.name}.prev{k}")).exists():
+        k += 1
+    d.rename(moved)
+    return moved
 
 
 def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *, iterations: int, motion_lib,
@@ -72,19 +93,35 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not (progress and main_rank))
     runner.alg.progress = bar
     runner.alg.deadline = None if max_seconds is None else time.time() + max_seconds
+    start_it = runner.current_learning_iteration
     try:
         runner.learn(iterations, init_at_random_ep_len=ckpt is None)
     except TimeBudgetReached:  # every rank reaches its deadline at the same iteration boundary
-        it = runner.current_learning_iteration
-        if runner.logger.writer is not None:
-            runner.save(str(run_dir / f"model_{it}.pt"))
+        path = _save_finished(runner, start_it, run_dir)
+        if path is not None:
             runner.logger.stop_logging_writer()
-            print(f"time budget of {max_seconds:.0f} s reached: saved {run_dir / f'model_{it}.pt'}; continue with --resume")
+            print(f"time budget of {max_seconds:.0f} s reached: saved {path}; continue with --resume")
+    except KeyboardInterrupt:
+        path = _save_finished(runner, start_it, run_dir)
+        print(f"\ninterrupted: {'saved ' + str(path) if path else 'no update finished, nothing saved'}; continue with --resume")
+        raise
     finally:
         bar.close()
         if hasattr(runner.logger.writer, "flush"):  # TensorBoard's writer only flushes every 10 s by itself
             runner.logger.writer.flush()
     return runner
+
+
+def _save_finished(runner, start_it: int, run_dir: Path) -> Path | None:
+    """Checkpoint the last update that finished (``start_it`` + the updates of this process - 1), as a
+    time-up or Ctrl-C leaves it; None when none finished or this rank does not write."""
+    done = runner.alg.updates_done
+    if runner.logger.writer is None or done == 0:
+        return None
+    runner.current_learning_iteration = start_it + done - 1
+    path = run_dir / f"model_{runner.current_learning_iteration}.pt"
+    runner.save(str(path))
+    return path
 
 
 def _plain(value):

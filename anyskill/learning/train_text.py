@@ -17,6 +17,7 @@ writes:
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -278,6 +279,20 @@ class PolicySelection:
             self.best_score, self.best_iteration = score, iteration
             self.best_actor = copy.deepcopy(runner.alg.save()["actor_state_dict"])
             runner.save(str(run_dir / "model_best.pt"), infos={"selection": self.history[-1]})
+        write_json_atomic(self.as_dict(), run_dir / "selection.json")  # kept up to date: a resumed run reads it
+
+    def restore(self, run_dir: Path, done: int) -> None:
+        """Take up an interrupted run's selection: its history up to ``done`` iterations (``selection.json``)
+        and its best actor (``model_best.pt``)."""
+        path, best = run_dir / "selection.json", run_dir / "model_best.pt"
+        if not path.is_file() or not best.is_file():
+            return
+        saved = torch.load(best, weights_only=False, map_location="cpu")
+        mark = (saved.get("infos") or {}).get("selection", {})
+        self.history = [h for h in json.loads(path.read_text())["history"] if h["iteration"] <= done]
+        if mark.get("iteration") is not None and mark["iteration"] <= done:
+            self.best_score, self.best_iteration = float(mark["score_falls_as_zero"]), int(mark["iteration"])
+            self.best_actor = saved["actor_state_dict"]
 
     def keep_best(self, runner) -> None:
         """Put the best actor back into ``runner`` (what evaluation and inference then use)."""
@@ -294,9 +309,10 @@ class _ChunkedLearn:
     """``runner.learn`` in pieces that end at the selection's iterations (checkpoints there that are not
     on ``save_interval`` are removed again: rsl-rl saves at the end of every ``learn``)."""
 
-    def __init__(self, runner, hlc_env, run_dir: Path, iterations: int, selection: PolicySelection | None):
+    def __init__(self, runner, hlc_env, run_dir: Path, iterations: int, selection: PolicySelection | None, done: int = 0):
         self.runner, self.hlc_env, self.run_dir, self.total, self.selection = runner, hlc_env, run_dir, iterations, selection
-        self.done = 0
+        self.done = done  # iterations finished (a resumed run starts with its checkpoint's)
+        self.extra: Path | None = None  # the newest piece's checkpoint off save_interval, kept for --resume
 
     def __call__(self, n: int, init_at_random_ep_len: bool = False) -> None:
         while n > 0:
@@ -307,10 +323,17 @@ class _ChunkedLearn:
             self.done += k
             n -= k
             it = self.runner.current_learning_iteration
-            if self.done < self.total and it % self.runner.cfg["save_interval"]:
-                (self.run_dir / f"model_{it}.pt").unlink(missing_ok=True)
+            self.newest_checkpoint(self.run_dir / f"model_{it}.pt")
             if self.selection is not None and self.done % self.selection.every == 0:
                 self.selection(self.runner, self.hlc_env, self.done, self.run_dir)
+
+
+    def newest_checkpoint(self, path: Path) -> None:
+        """``path`` was just saved: drop the previous checkpoint off ``save_interval`` (one is enough to resume)."""
+        if self.extra is not None and self.extra != path:
+            self.extra.unlink(missing_ok=True)
+        off_interval = int(path.stem.split("_")[1]) % self.runner.cfg["save_interval"]
+        self.extra = path if off_interval else None
 
 
 class _TimeUp(Exception):
@@ -319,7 +342,8 @@ class _TimeUp(Exception):
 
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
                projection_warmup: int | None = None, projection_check_every: int = 10, projection_refit_every: int = 10,
-               max_seconds: float | None = None, init_latent: torch.Tensor | None = None, select_every: int = 0):
+               max_seconds: float | None = None, init_latent: torch.Tensor | None = None, select_every: int = 0,
+               resume: bool = False):
     """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner,
     whose ``text_history`` lists (seconds, iteration, mean similarity) after every update.
 
@@ -338,23 +362,40 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     ``select_every`` > 0: the initial policy, every ``select_every``-th iteration's and the last are
     scored (:class:`PolicySelection`), the best is saved as ``model_best.pt`` and is the runner's policy
     on return (``runner.selection`` has the record); 0 keeps the last.
+    ``resume``: continue from the newest ``model_<i>.pt`` in ``run_dir`` (weights, optimiser and
+    normaliser state, iteration count; the selection's history and best actor) up to ``iterations`` in
+    all; ``init_latent`` is then ignored. Not for projection runs (their training pairs are not saved).
+    Ctrl-C saves the last finished iteration as ``model_<i>.pt`` (and ``selection.json``) and re-raises.
     """
     import time
 
     from tqdm import tqdm
 
     from ..paths import REPO_ROOT
-    from .runner import AtomicRunner
+    from .runner import AtomicRunner, latest_checkpoint
 
     deadline = None if max_seconds is None else time.time() + max_seconds
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if resume and projection_warmup:
+        raise ValueError(f"--resume cannot continue a --projection run ({run_dir}): the projection's training "
+                         "pairs are not saved; start it again")
     runner = AtomicRunner(hlc_env, train_cfg, log_dir=str(run_dir), device=hlc_env.device)
-    scale_actor_mean_init(runner, train_cfg.get("actor_mean_init_scale", 1.0))
-    if init_latent is not None:
-        init_actor_at_latent(runner, init_latent, train_cfg.get("actor_init_latent_norm", 1.0))
+    done = 0  # iterations finished before this call
+    ckpt = latest_checkpoint(run_dir) if resume else None
+    if resume and ckpt is None:
+        raise FileNotFoundError(f"--resume: no model_<i>.pt in {run_dir} to continue from")
+    if ckpt is not None:
+        runner.load(str(ckpt), map_location=hlc_env.device)
+        done = runner.current_learning_iteration + 1
+        print(f"resumed from {ckpt}: {done} of {iterations} iterations done")
+    else:
+        scale_actor_mean_init(runner, train_cfg.get("actor_mean_init_scale", 1.0))
+        if init_latent is not None:
+            init_actor_at_latent(runner, init_latent, train_cfg.get("actor_init_latent_norm", 1.0))
     runner.logger.git_status_repos = [str(REPO_ROOT / "anyskill")]
-    bar = tqdm(total=iterations, desc=f"train-text {hlc_env.text[:30]!r}", unit="it", disable=not progress)
+    bar = tqdm(total=iterations, initial=min(done, iterations), desc=f"train-text {hlc_env.text[:30]!r}", unit="it",
+               disable=not progress)
     update = runner.alg.update
 
     runner.text_history = []  # (seconds since start, iteration, mean similarity of the worlds) after every update
@@ -363,7 +404,7 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     def update_with_progress():
         out = update()
         bar.update(1)
-        runner.text_history.append((time.time() - start, len(runner.text_history), float(hlc_env.similarity.mean())))
+        runner.text_history.append((time.time() - start, done + len(runner.text_history), float(hlc_env.similarity.mean())))
         return out
 
     def log_then_check_time(*args, **kwargs):  # the iteration is logged before a time-up ends the run
@@ -377,19 +418,36 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     real_scorer = hlc_env.scorer
     selection = PolicySelection(select_every, real_scorer) if select_every > 0 else None
     runner.selection = selection
-    try:
+    learn = _ChunkedLearn(runner, hlc_env, run_dir, iterations, selection, done=done)
+    if ckpt is not None:
+        learn.newest_checkpoint(ckpt)
         if selection is not None:
-            selection(runner, hlc_env, 0, run_dir)  # the start (with --init best-clip, the screened latent)
-        _learn_phases(runner, hlc_env, run_dir, iterations, projection_warmup, projection_check_every,
-                      projection_refit_every, selection)
-        if selection is not None and selection.history[-1]["iteration"] != iterations:
-            selection(runner, hlc_env, iterations, run_dir)  # the last policy competes too
+            selection.restore(run_dir, done)
+    try:
+        if selection is not None and not selection.history:
+            selection(runner, hlc_env, done, run_dir)  # the start (with --init best-clip, the screened latent)
+        _learn_phases(runner, hlc_env, learn, iterations - done, projection_warmup, projection_check_every,
+                      projection_refit_every)
+        if selection is not None and selection.history[-1]["iteration"] != max(iterations, done):
+            selection(runner, hlc_env, max(iterations, done), run_dir)  # the last policy competes too
     except _TimeUp:
         it = runner.current_learning_iteration
         runner.save(str(run_dir / f"model_{it}.pt"))
-        print(f"time budget of {max_seconds:.0f} s reached after iteration {it}: saved {run_dir / f'model_{it}.pt'}")
+        learn.newest_checkpoint(run_dir / f"model_{it}.pt")
+        print(f"time budget of {max_seconds:.0f} s reached after iteration {it}: saved {run_dir / f'model_{it}.pt'}"
+              " (--resume continues it)")
         if selection is not None and selection.history[-1]["iteration"] != it + 1:
             selection(runner, hlc_env, it + 1, run_dir)
+    except KeyboardInterrupt:
+        finished = done + len(runner.text_history)  # updates that ran to the end (a piece may have begun the next)
+        if finished > done:
+            runner.current_learning_iteration = finished - 1
+            runner.save(str(run_dir / f"model_{finished - 1}.pt"))
+            learn.newest_checkpoint(run_dir / f"model_{finished - 1}.pt")
+        newest = latest_checkpoint(run_dir)
+        print(f"\ninterrupted after {finished} iterations: " + (f"{newest} holds them; --resume continues the run"
+                                                               if newest else "no checkpoint yet"))
+        raise
     finally:
         bar.close()
         if hasattr(runner.logger.writer, "flush"):  # TensorBoard's writer only flushes every 10 s by itself
@@ -403,14 +461,15 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     return runner
 
 
-def _learn_phases(runner, hlc_env, run_dir: Path, iterations: int, projection_warmup, projection_check_every,
-                  projection_refit_every: int = 10, selection: PolicySelection | None = None) -> None:
-    """Plain training, or a warm-up with the real scorer, the projection fit, and training on it (refitted
-    every ``projection_refit_every`` iterations on the drift checks' real features; 0: never); the
-    ``selection`` scores the policy every ``selection.every`` iterations."""
-    learn = _ChunkedLearn(runner, hlc_env, run_dir, iterations, selection)
+def _learn_phases(runner, hlc_env, learn: _ChunkedLearn, iterations: int, projection_warmup, projection_check_every,
+                  projection_refit_every: int = 10) -> None:
+    """``iterations`` more of plain training, or a warm-up with the real scorer, the projection fit, and
+    training on it (refitted every ``projection_refit_every`` iterations on the drift checks' real
+    features; 0: never); ``learn``'s selection scores the policy every ``selection.every`` iterations."""
+    run_dir = learn.run_dir
     if not projection_warmup:
-        learn(iterations, init_at_random_ep_len=True)
+        if iterations > 0:
+            learn(iterations, init_at_random_ep_len=True)
         return
     from ..rewards.state_projection import CollectingScorer, ProjectionScorer, fit_state_projection
 

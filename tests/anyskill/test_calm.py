@@ -200,3 +200,29 @@ class TestTinyTraining:
         assert (tmp_path / "eval_frozen" / "llc_grid.gif").stat().st_size > 0
         with pytest.raises(ValueError, match="clips"):
             frozen_llc_runner(path, env_cfg, latent_cfg, MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz"]))
+
+    def test_ctrl_c_saves_the_last_finished_update_and_resume_takes_it_up(self, motion_lib, tmp_path, monkeypatch):
+        from anyskill.learning import CALM, latest_checkpoint, train_llc
+        from anyskill.tasks.llc_calm import make_config
+
+        env_cfg, latent_cfg, train_cfg = make_config(num_envs=2, device="cpu")
+        train_cfg["num_steps_per_env"] = 4  # save_interval stays 50: only model_0 would be saved on the way
+        for part in ("actor", "critic"):
+            train_cfg[part]["hidden_dims"] = [16]
+        train_cfg["algorithm"].update(encoder_hidden_dims=[16], discriminator_hidden_dims=[16], discriminator_batch_size=8,
+                                      discriminator_updates=1, policy_window_buffer=16)
+        update = CALM.update
+
+        def third_update_interrupted(self):
+            if self.updates_done == 2:
+                raise KeyboardInterrupt
+            return update(self)
+
+        monkeypatch.setattr(CALM, "update", third_update_interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            train_llc(env_cfg, latent_cfg, train_cfg, tmp_path, iterations=5, motion_lib=motion_lib, progress=False)
+        assert latest_checkpoint(tmp_path).name == "model_1.pt"  # two updates finished
+        monkeypatch.setattr(CALM, "update", update)
+        runner = train_llc(env_cfg, latent_cfg, train_cfg, tmp_path, iterations=1, motion_lib=motion_lib, progress=False,
+                           resume=True)  # fmt: skip
+        assert runner.current_learning_iteration == 2 and latest_checkpoint(tmp_path).name == "model_2.pt"

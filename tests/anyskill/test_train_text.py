@@ -98,6 +98,78 @@ def test_the_policy_kept_is_the_best_scored_one_and_the_pieces_leave_no_extra_ch
     assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt", "model_4.pt", "model_best.pt"]
 
 
+def _logged_iterations(run_dir) -> list[int]:
+    from anyskill.plots import read_scalars
+
+    return read_scalars(run_dir)["Loss/value"][0]  # logged once per iteration
+
+
+def test_resume_continues_the_iterations_the_selection_and_the_logs(tmp_path):
+    run = tmp_path / "run"
+    cfg = _tiny_cfg(2, save_interval=100, hidden=8)
+    train_text(_stand_in_env(2, episode_length=10), cfg, run, iterations=3, progress=False, select_every=2)
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_2.pt", "model_best.pt"]
+    runner = train_text(_stand_in_env(2, episode_length=10), cfg, run, iterations=5, progress=False, select_every=2,
+                        resume=True)  # fmt: skip
+    assert runner.current_learning_iteration == 4
+    sel = json.loads((run / "selection.json").read_text())
+    assert [h["iteration"] for h in sel["history"]] == [0, 2, 3, 4, 5]  # the first run's, then on from there
+    assert sel["kept_score_falls_as_zero"] == max(h["score_falls_as_zero"] for h in sel["history"])
+    # the checkpoint resumed from (off save_interval) made way for the newest
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_4.pt", "model_best.pt"]
+    assert sorted(_logged_iterations(run)) == [0, 1, 2, 3, 4]  # each iteration logged once, numbered on
+
+
+def test_resume_loads_the_checkpoint_exactly(tmp_path):
+    run, cfg = tmp_path / "run", _tiny_cfg(2, save_interval=100, hidden=8)
+    train_text(_stand_in_env(2), cfg, run, iterations=2, progress=False)
+    runner = train_text(_stand_in_env(2), cfg, run, iterations=2, progress=False, resume=True)  # nothing left to train
+    saved = torch.load(run / "model_1.pt", weights_only=False)
+    for part in ("actor_state_dict", "critic_state_dict"):
+        for k, v in runner.alg.save()[part].items():
+            torch.testing.assert_close(v, saved[part][k])
+    with pytest.raises(FileNotFoundError, match="no model_"):
+        train_text(_stand_in_env(2), cfg, tmp_path / "empty", iterations=2, progress=False, resume=True)
+    with pytest.raises(ValueError, match="projection"):
+        train_text(_stand_in_env(2), cfg, run, iterations=3, progress=False, resume=True, projection_warmup=1)
+
+
+def test_ctrl_c_saves_the_last_finished_iteration_and_the_run_resumes(tmp_path):
+    run, cfg = tmp_path / "run", _tiny_cfg(2, save_interval=100, hidden=8)
+    env, calls = _stand_in_env(2), [0]
+    step = env.step
+
+    def interrupted_step(actions):  # Ctrl-C in the rollout of the third iteration (2 steps per iteration)
+        calls[0] += 1
+        if calls[0] == 5:
+            raise KeyboardInterrupt
+        return step(actions)
+
+    env.step = interrupted_step
+    with pytest.raises(KeyboardInterrupt):
+        train_text(env, cfg, run, iterations=6, progress=False)
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]  # two updates finished
+    assert torch.load(run / "model_1.pt", weights_only=False)["iter"] == 1
+    runner = train_text(_stand_in_env(2), cfg, run, iterations=6, progress=False, resume=True)
+    assert runner.current_learning_iteration == 5 and sorted(_logged_iterations(run)) == list(range(6))
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_5.pt"]
+
+
+def test_a_new_run_sets_an_earlier_one_aside(tmp_path):
+    from anyskill.learning.runner import set_aside_previous_run
+
+    run = tmp_path / "raise_both_arms"
+    assert set_aside_previous_run(run) is None  # nothing there
+    run.mkdir()
+    (run / "notes.txt").write_text("mine")
+    assert set_aside_previous_run(run) is None and (run / "notes.txt").is_file()  # not a run: left alone
+    for k in (1, 2):
+        (run / "text_run.json").write_text("{}")
+        assert set_aside_previous_run(run) == tmp_path / f"raise_both_arms.prev{k}"
+        assert not run.exists() and (tmp_path / f"raise_both_arms.prev{k}" / "text_run.json").is_file()
+        run.mkdir()
+
+
 def test_selection_puts_the_reset_sampling_back(tmp_path):
     from anyskill.learning.train_text import SELECTION_STARTS, PolicySelection
     from anyskill.learning.runner import AtomicRunner
@@ -225,7 +297,7 @@ class TestCommand:
             assert out.startswith("the offline scorer reads it as: ") and ("warning:" in out) == warned, out
         assert _scorer_reading(object(), "x") == {}  # CLIP reads any text: nothing to say
 
-    def test_end_to_end_on_the_cpu_with_a_tiny_llc_and_the_offline_scorer(self, tmp_path):
+    def test_end_to_end_on_the_cpu_with_a_tiny_llc_and_the_offline_scorer(self, tmp_path, capsys):
         import pytest
 
         from anyskill.rewards import minilm_available
@@ -267,6 +339,24 @@ class TestCommand:
         assert again["text"] == "raise both arms" and (out / "eval" / "best_episode.gif").is_file()
         main(["eval-text", str(out), "--device", "cpu", "--num-envs", "2", "--text", "sit down", "--out", str(out / "sit")])
         assert json.loads((out / "sit" / "scores.json").read_text())["text"] == "sit down"
+        # --resume: not a projection run's; another instruction's run is refused by name
+        resume = ["--resume", "--run-dir", str(out), "--device", "cpu", "--iterations", "3"]
+        for text, why in (("raise both arms", "projection"), ("sit down", "'raise both arms', not 'sit down'")):
+            with pytest.raises(SystemExit):
+                main(["train-text", text, *resume])
+            assert why in capsys.readouterr().err
+        # a new run in the same folder moves the earlier one aside; then it is interrupted by its budget and resumed
+        main(["train-text", "raise both arms", "--device", "cpu", "--llc", str(llc), "--scorer", "offline", "--num-envs", "2",
+              "--iterations", "3", "--max-minutes", "0", "--run-dir", str(out), "--init", "spread", "--select-every", "2"])
+        assert (tmp_path / "text.prev1" / "projection.pt").is_file() and not (out / "projection.pt").exists()
+        assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt", "model_best.pt"]  # the budget: 1 update
+        capsys.readouterr()
+        main(["train-text", "raise both arms", *resume, "--w-text", "5"])
+        printed = capsys.readouterr().out
+        assert f"resuming {out} with its own settings" in printed and "resumed from" in printed
+        assert json.loads((out / "text_run.json").read_text())["init"] == "spread"
+        assert [h["iteration"] for h in json.loads((out / "selection.json").read_text())["history"]] == [0, 1, 2, 3]
+        assert json.loads((out / "scores.json").read_text())["text"] == "raise both arms"
 
 
 class DroppingScorer(HeadHeightScorer):
