@@ -15,7 +15,11 @@ run_one() {
   local i=$1 line=$2; shift 2
   local t=${line%%$'\t'*} scene=()
   [ "$t" != "$line" ] && scene=(--scene "${line#*$'\t'}")
+  local keep="$root/$i.baselines.json"  # train-text moves an earlier run in $root/$i aside, baselines with it
+  [ -f "$root/$i/baselines.json" ] && cp "$root/$i/baselines.json" "$keep"
   OMP_NUM_THREADS=1 python -m anyskill.cli train-text "$t" --scorer offline --run-dir "$root/$i" "${scene[@]}" "$@" > "$root/$i.log" 2>&1
+  [ -f "$keep" ] && [ ! -f "$root/$i/baselines.json" ] && mv "$keep" "$root/$i/baselines.json"
+  rm -f "$keep"
   [ -f "$root/$i/baselines.json" ] && return
   OMP_NUM_THREADS=1 python -m anyskill.cli text-baselines "$t" --scorer offline --out "$root/$i/baselines.json" "${scene[@]}" \
     $(printf '%s\n' "$@" | grep -A1 -E '^--(device|num-envs|llc)$' | grep -v -- '^--$' | tr '\n' ' ') >> "$root/$i.log" 2>&1
