@@ -401,6 +401,34 @@ def _twist_to(q: PoseQuantities, side: str) -> Tensor:
     return _gt(yaw, 30 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)
 
 
+def _outward(q: PoseQuantities, side: str, body: str) -> Tensor:
+    """How far ``body`` is out to ``side`` of the pelvis [m] (+ away from the midline on that side)."""
+    return (-1.0 if side == "right" else 1.0) * _y(q, body)
+
+
+def _hand_on_hip(q: PoseQuantities, side: str) -> Tensor:
+    """The wrist at the side of the hip, the elbow bent and drawn back or out. Arms hanging loose put the
+    wrist lower, the elbow straight and under the shoulder, not behind or beside the wrist."""
+    k, hand, elbow = _side_index(side), f"{side}_hand", f"{side}_lower_arm"
+    at_hip = _lt((_z(q, hand) - q.pelvis_z).abs(), 0.12, 0.03) * _gt(_outward(q, side, hand), 0.12, 0.03)
+    at_hip = at_hip * _lt(_outward(q, side, hand), 0.38, 0.04) * _lt((_x(q, hand) - _x(q, "pelvis")).abs(), 0.2, 0.04)
+    elbow_back_or_out = torch.maximum(_x(q, hand) - _x(q, elbow), _outward(q, side, elbow) - _outward(q, side, hand))
+    return at_hip * _lt(q.elbow[:, k], 140 * DEG, 8 * DEG) * _gt(elbow_back_or_out, 0.06, 0.02)
+
+
+def _hands_at_chest(q: PoseQuantities) -> Tensor:
+    """Both hands held in front of the chest, below the chin, with the elbows sharply bent and down."""
+    out = []
+    for side in ("right", "left"):
+        k, hand = _side_index(side), f"{side}_hand"
+        rise = _z(q, hand) - _z(q, f"{side}_upper_arm")
+        level = _gt(rise, -0.28, 0.04) * _lt(rise, -0.02, 0.03)
+        front = _gt(_x(q, hand) - _x(q, f"{side}_upper_arm"), 0.06, 0.03)
+        elbow_down = _lt(_z(q, f"{side}_lower_arm") - _z(q, f"{side}_upper_arm"), -0.15, 0.04)
+        out.append(level * front * elbow_down * _lt(q.elbow[:, k], 80 * DEG, 8 * DEG))
+    return out[0] * out[1] * _upright(q)
+
+
 def _either(rule: Callable[[PoseQuantities, str], Tensor]) -> Callable[[PoseQuantities], Tensor]:
     return lambda q: torch.maximum(rule(q, "right"), rule(q, "left"))
 
@@ -440,6 +468,10 @@ def _default_phrases() -> list[Phrase]:
         *[Phrase((f"punching forward with the {s} fist", f"throwing a {s} punch"), 1.0,
                  lambda q, s=s: _punch(q, s), direction=s) for s in ("right", "left")],
         Phrase(("a bent elbow raised to shoulder height", "an elbow lifted sideways"), 0.8, _either(_elbow_at_shoulder)),
+        Phrase(("hands on the hips", "both hands resting on the hips with the elbows out"), 1.2,
+               lambda q: _hand_on_hip(q, "right") * _hand_on_hip(q, "left")),
+        Phrase(("both hands held up in front of the chest", "hands tucked up near the chest with the elbows bent"), 1.0,
+               _hands_at_chest),
         # legs
         Phrase(("squatting down", "crouching low with bent knees", "a deep knee bend"), 1.5, _squat, vertical="down"),
         Phrase(("kneeling on the floor", "on one or both knees"), 1.2, _kneel, vertical="down"),

@@ -226,6 +226,23 @@ class TestScorerInterface:
         assert a["holding both hands together off to one side"] > 0.9
         assert _active(PoseCaptioner(), _standing()[None])["holding both hands together off to one side"] < 0.05
 
+    def test_hands_on_the_hips_and_held_at_the_chest(self):
+        def arms(elbow, hand):  # (x, outward, z) offsets: the elbow from the shoulder, the hand from the elbow
+            pos = _standing()
+            for side, s in (("right", -1.0), ("left", 1.0)):
+                sh = pos[BODY_NAMES.index(f"{side}_upper_arm")]
+                e = sh + torch.tensor([elbow[0], s * elbow[1], elbow[2]])
+                pos[BODY_NAMES.index(f"{side}_lower_arm")], pos[BODY_NAMES.index(f"{side}_hand")] = e, e + torch.tensor([hand[0], s * hand[1], hand[2]])
+            return pos
+
+        hips, chest = "hands on the hips", "both hands held up in front of the chest"
+        on_hips = _active(PoseCaptioner(), arms((-0.106, 0.117, -0.23), (0.13, -0.08, -0.23))[None])  # elbows back and out
+        at_chest = _active(PoseCaptioner(), arms((0.05, 0.0, -0.27), (0.2, -0.05, 0.17))[None])  # elbows down, hands up
+        guard = _active(PoseCaptioner(), arms((0.05, 0.0, -0.27), (0.12, -0.05, 0.37))[None])  # fists up at the chin
+        hanging = _active(PoseCaptioner(), _standing()[None])
+        assert on_hips[hips] > 0.6 and at_chest[chest] > 0.6  # products of soft edges, both arms
+        assert max(hanging[hips], hanging[chest], on_hips[chest], at_chest[hips], guard[chest]) < 0.1
+
     def test_twist_is_the_shoulder_line_against_the_hips(self):
         pos = _standing()
         turned = pos.clone()
