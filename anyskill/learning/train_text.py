@@ -306,8 +306,8 @@ class PolicySelection:
 
 
 class _ChunkedLearn:
-    """``runner.learn`` in pieces that end at the selection's iterations (checkpoints there that are not
-    on ``save_interval`` are removed again: rsl-rl saves at the end of every ``learn``)."""
+    """``runner.learn`` in pieces that end at the selection's iterations. rsl-rl saves a checkpoint at the
+    end of every ``learn``; of those off ``save_interval`` only the newest is kept, to resume from."""
 
     def __init__(self, runner, hlc_env, run_dir: Path, iterations: int, selection: PolicySelection | None, done: int = 0):
         self.runner, self.hlc_env, self.run_dir, self.total, self.selection = runner, hlc_env, run_dir, iterations, selection
@@ -326,7 +326,6 @@ class _ChunkedLearn:
             self.newest_checkpoint(self.run_dir / f"model_{it}.pt")
             if self.selection is not None and self.done % self.selection.every == 0:
                 self.selection(self.runner, self.hlc_env, self.done, self.run_dir)
-
 
     def newest_checkpoint(self, path: Path) -> None:
         """``path`` was just saved: drop the previous checkpoint off ``save_interval`` (one is enough to resume)."""
