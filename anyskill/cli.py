@@ -155,7 +155,7 @@ def _cmd_train_text(args) -> None:
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
     _print_scorer_reading(run_cfg)
     budget = _seconds(args.max_minutes)
-    init_latent, screening = choose_initial_latent(env, "spread" if args.resume else args.init)  # resumed: weights loaded
+    init_latent, screening = (None, None) if args.resume else choose_initial_latent(env, args.init)  # resumed: weights loaded
     if screening is not None:
         if budget is not None:  # --max-minutes covers the screening too
             budget = max(1.0, budget - screening["seconds"])

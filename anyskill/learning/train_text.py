@@ -322,17 +322,24 @@ class _ChunkedLearn:
             self.runner.learn(k, init_at_random_ep_len=init_at_random_ep_len and self.done == 0)
             self.done += k
             n -= k
-            it = self.runner.current_learning_iteration
-            self.newest_checkpoint(self.run_dir / f"model_{it}.pt")
+            self.keep_newest(self.runner.current_learning_iteration)  # rsl-rl saved it
             if self.selection is not None and self.done % self.selection.every == 0:
                 self.selection(self.runner, self.hlc_env, self.done, self.run_dir)
 
-    def newest_checkpoint(self, path: Path) -> None:
-        """``path`` was just saved: drop the previous checkpoint off ``save_interval`` (one is enough to resume)."""
+    def keep_newest(self, it: int) -> None:
+        """``model_<it>.pt`` was just saved: drop the previous checkpoint off ``save_interval`` (one is
+        enough to resume)."""
+        path = self.run_dir / f"model_{it}.pt"
         if self.extra is not None and self.extra != path:
             self.extra.unlink(missing_ok=True)
-        off_interval = int(path.stem.split("_")[1]) % self.runner.cfg["save_interval"]
-        self.extra = path if off_interval else None
+        self.extra = path if it % self.runner.cfg["save_interval"] else None
+
+    def save(self, it: int) -> Path:
+        """Checkpoint the runner as iteration ``it`` (a time-up or Ctrl-C between rsl-rl's own saves)."""
+        self.runner.current_learning_iteration = it
+        self.runner.save(str(self.run_dir / f"model_{it}.pt"))
+        self.keep_newest(it)
+        return self.run_dir / f"model_{it}.pt"
 
 
 class _TimeUp(Exception):
@@ -419,7 +426,7 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     runner.selection = selection
     learn = _ChunkedLearn(runner, hlc_env, run_dir, iterations, selection, done=done)
     if ckpt is not None:
-        learn.newest_checkpoint(ckpt)
+        learn.keep_newest(done - 1)
         if selection is not None:
             selection.restore(run_dir, done)
     try:
@@ -431,18 +438,14 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
             selection(runner, hlc_env, max(iterations, done), run_dir)  # the last policy competes too
     except _TimeUp:
         it = runner.current_learning_iteration
-        runner.save(str(run_dir / f"model_{it}.pt"))
-        learn.newest_checkpoint(run_dir / f"model_{it}.pt")
-        print(f"time budget of {max_seconds:.0f} s reached after iteration {it}: saved {run_dir / f'model_{it}.pt'}"
-              " (--resume continues it)")
+        path = learn.save(it)
+        print(f"time budget of {max_seconds:.0f} s reached after iteration {it}: saved {path} (--resume continues it)")
         if selection is not None and selection.history[-1]["iteration"] != it + 1:
             selection(runner, hlc_env, it + 1, run_dir)
     except KeyboardInterrupt:
         finished = done + len(runner.text_history)  # updates that ran to the end (a piece may have begun the next)
         if finished > done:
-            runner.current_learning_iteration = finished - 1
-            runner.save(str(run_dir / f"model_{finished - 1}.pt"))
-            learn.newest_checkpoint(run_dir / f"model_{finished - 1}.pt")
+            learn.save(finished - 1)
         newest = latest_checkpoint(run_dir)
         print(f"\ninterrupted after {finished} iterations: " + (f"{newest} holds them; --resume continues the run"
                                                                if newest else "no checkpoint yet"))
@@ -455,8 +458,7 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
         runner.logger.log = log
         hlc_env.scorer = real_scorer
     if selection is not None:
-        selection.keep_best(runner)
-        write_json_atomic(selection.as_dict(), run_dir / "selection.json")
+        selection.keep_best(runner)  # selection.json is written at every scoring
     return runner
 
 

@@ -134,6 +134,11 @@ def _y(q: PoseQuantities, name: str) -> Tensor:
     return q.pos[:, B[name], 1]
 
 
+def _outward(q: PoseQuantities, side: str, body: str) -> Tensor:
+    """How far ``body`` is out to ``side`` of the pelvis [m] (+ away from the midline on that side)."""
+    return (-1.0 if side == "right" else 1.0) * _y(q, body)
+
+
 def _hand_above_head(q: PoseQuantities, side: str) -> Tensor:
     """The hand above the head and above its shoulder: leaning into a punch with the shoulders raised
     puts a fist level with the shoulder 0.18 m above the head body's origin (the neck)."""
@@ -142,8 +147,7 @@ def _hand_above_head(q: PoseQuantities, side: str) -> Tensor:
 
 
 def _arm_out(q: PoseQuantities, side: str) -> Tensor:
-    sign = -1.0 if side == "right" else 1.0
-    lateral = sign * (_y(q, f"{side}_hand") - _y(q, f"{side}_upper_arm"))
+    lateral = _outward(q, side, f"{side}_hand") - _outward(q, side, f"{side}_upper_arm")
     level = _lt((_z(q, f"{side}_hand") - _z(q, f"{side}_upper_arm")).abs(), 0.22, 0.04)
     return _gt(lateral, 0.38, 0.04) * level
 
@@ -358,8 +362,7 @@ def _lunge(q: PoseQuantities) -> Tensor:
 
 
 def _leg_out_to_side(q: PoseQuantities, side: str) -> Tensor:
-    sign = -1.0 if side == "right" else 1.0
-    lateral = sign * (_y(q, f"{side}_foot") - _y(q, f"{side}_thigh"))
+    lateral = _outward(q, side, f"{side}_foot") - _outward(q, side, f"{side}_thigh")
     return _gt(lateral, 0.4, 0.05) * _gt(_z(q, f"{side}_foot") - _z(q, f"{_other(side)}_foot"), 0.15, 0.04)
 
 
@@ -399,11 +402,6 @@ def _twist_to(q: PoseQuantities, side: str) -> Tensor:
     yaw = torch.atan2(-sh[:, 0], sh[:, 1])  # + counter-clockwise from above: a twist to the left
     yaw = yaw if side == "left" else -yaw
     return _gt(yaw, 30 * DEG, 6 * DEG) * _gt(q.pelvis_z, 0.6, 0.04)
-
-
-def _outward(q: PoseQuantities, side: str, body: str) -> Tensor:
-    """How far ``body`` is out to ``side`` of the pelvis [m] (+ away from the midline on that side)."""
-    return (-1.0 if side == "right" else 1.0) * _y(q, body)
 
 
 def _hand_on_hip(q: PoseQuantities, side: str) -> Tensor:
