@@ -177,23 +177,42 @@ def _cmd_train_text(args) -> None:
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
 
 
+_RUN_DEFAULTS = {"start": "rest", "init": "spread", "select_every": 0, "manifold_temperature": 0.0, "alive_bonus": 0.0,
+                 "projection": False, "overrides": [], "scene": None, "clip_checkpoint": None}
+"""What a train-text run did about an option recorded in text_run.json only later (runs from before it)."""
+_RUN_REQUIRED = ("text", "llc", "scorer", "reward", "early_termination")
+
+
+def _read_text_run(run_dir: Path, why: str) -> dict:
+    """A train-text run's settings (``text_run.json``), with :data:`_RUN_DEFAULTS` for options older runs did not
+    record: what ``--resume`` continues with and what ``eval-text`` re-scores with. Errors name the file."""
+    path = run_dir / "text_run.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{why}: {path} not found: {run_dir} holds no train-text run")
+    try:
+        cfg = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{why}: {path} is not valid JSON ({e})") from None
+    missing = [k for k in _RUN_REQUIRED if k not in cfg] if isinstance(cfg, dict) else list(_RUN_REQUIRED)
+    if missing:
+        raise ValueError(f"{why}: {path} lacks {missing}: not a train-text run record")
+    return {**_RUN_DEFAULTS, **cfg}
+
+
 def _take_run_settings(args, run_dir: Path) -> None:
     """``train-text --resume``: the run's own settings from its ``text_run.json`` replace the command's (all but
     --iterations, --max-minutes, --device and --num-envs), so the checkpoint continues with what it was trained on."""
-    path = run_dir / "text_run.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"--resume: {path} not found: {run_dir} holds no train-text run to continue")
-    cfg = json.loads(path.read_text())
+    cfg = _read_text_run(run_dir, "--resume")
     began = cfg.get("original_text", cfg["text"])
     if began != args.text:
         raise ValueError(f"--resume: {run_dir} is a run of {began!r}, not {args.text!r} (--run-dir names another run)")
     args.text, args.enhance = cfg["text"], False  # an --enhance run resumes on its rewrite
     for key in ("llc", "scorer", "clip_checkpoint", "reward", "projection", "start", "init", "select_every", *_HLC_ARGS):
-        setattr(args, key, cfg.get(key, getattr(args, key)))  # runs from before an option: the command's value
-    args.no_early_termination = not cfg.get("early_termination", not args.no_early_termination)
-    args.set, args.scene = cfg.get("overrides"), _run_scene(cfg)
+        setattr(args, key, cfg.get(key, getattr(args, key)))  # HLC weights a run did not record: the defaults
+    args.no_early_termination = not cfg["early_termination"]
+    args.set, args.scene = cfg["overrides"], _run_scene(cfg)
     args.num_envs = args.num_envs or cfg.get("num_envs")
-    print(f"resuming {run_dir} with its own settings ({path})")
+    print(f"resuming {run_dir} with its own settings ({run_dir / 'text_run.json'})")
 
 
 def _scorer_reading(scorer, text: str) -> dict:
@@ -282,10 +301,7 @@ def _cmd_eval_text(args) -> None:
     from .overrides import apply_overrides
 
     run_dir = Path(args.run)
-    cfg_path = run_dir / "text_run.json"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"{cfg_path} not found: {run_dir} is not a train-text run folder")
-    cfg = json.loads(cfg_path.read_text())
+    cfg = _read_text_run(run_dir, "eval-text")
     ckpt = Path(args.checkpoint) if args.checkpoint else (
         run_dir / "model_best.pt" if (run_dir / "model_best.pt").is_file() else latest_checkpoint(run_dir))
     if ckpt is None:
@@ -293,11 +309,9 @@ def _cmd_eval_text(args) -> None:
     env, renderer, scorer_name, _ = build_text_env(
         args.text or cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
-        start=cfg.get("start", "rest"),  # runs from before the option started at rest
-        hlc={"manifold_temperature": 0.0, "alive_bonus": 0.0,  # runs from before these options: off
-             **{k: cfg[k] for k in _HLC_ARGS if k in cfg}}, scene=_run_scene(cfg))
+        start=cfg["start"], hlc={k: cfg[k] for k in _HLC_ARGS if k in cfg}, scene=_run_scene(cfg))
     train_cfg = make_hlc_train_cfg()
-    apply_overrides(train_cfg, cfg.get("overrides") or [])  # the run's --set, so its checkpoint fits
+    apply_overrides(train_cfg, cfg["overrides"] or [])  # the run's --set, so its checkpoint fits
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
     runner.load(str(ckpt), map_location=env.device)
     out = Path(args.out or run_dir / "eval")

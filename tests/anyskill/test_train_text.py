@@ -450,3 +450,27 @@ def test_the_recorded_episode_ends_before_the_reset_state():
         n = int(ep["num_frames"][w])
         assert 5 * (int(ep["lengths"][w]) - 1) < n <= 5 * int(ep["lengths"][w])
         assert head[w, n - 1] < 0.5 < head[w, n]  # last frame of the fall, then the reset standing pose
+
+
+def test_a_run_record_reads_the_same_for_resume_and_eval_text(tmp_path):
+    import pytest
+
+    from anyskill.cli import _read_text_run
+
+    with pytest.raises(FileNotFoundError, match="eval-text: .*text_run.json not found"):
+        _read_text_run(tmp_path, "eval-text")
+    (tmp_path / "text_run.json").write_text('{"text": "sit down",')
+    with pytest.raises(ValueError, match="--resume: .*text_run.json is not valid JSON"):
+        _read_text_run(tmp_path, "--resume")
+    (tmp_path / "text_run.json").write_text('{"text": "sit down"}')
+    with pytest.raises(ValueError, match=r"lacks \['llc', 'scorer', 'reward', 'early_termination'\]"):
+        _read_text_run(tmp_path, "eval-text")
+    # a run recorded before the start, init, selection and latent-manifold options: what it did then
+    old = {"text": "sit down", "llc": "llc.pt", "scorer": "offline", "reward": "cosine", "early_termination": True}
+    (tmp_path / "text_run.json").write_text(json.dumps(old))
+    cfg = _read_text_run(tmp_path, "eval-text")
+    assert {k: cfg[k] for k in ("start", "init", "select_every", "manifold_temperature", "projection")} == {
+        "start": "rest", "init": "spread", "select_every": 0, "manifold_temperature": 0.0, "projection": False}
+    (tmp_path / "text_run.json").write_text(json.dumps({**old, "start": "reference", "select_every": 25}))
+    cfg = _read_text_run(tmp_path, "--resume")
+    assert cfg["start"] == "reference" and cfg["select_every"] == 25 and cfg["text"] == "sit down"
