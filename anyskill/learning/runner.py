@@ -118,8 +118,14 @@ def _save_finished(runner, start_it: int, run_dir: Path) -> Path | None:
     done = runner.alg.updates_done
     if runner.logger.writer is None or done == 0:
         return None
-    runner.current_learning_iteration = start_it + done - 1
-    path = run_dir / f"model_{runner.current_learning_iteration}.pt"
+    return save_as_iteration(runner, run_dir, start_it + done - 1)
+
+
+def save_as_iteration(runner, run_dir: Path, it: int) -> Path:
+    """Checkpoint ``runner`` as iteration ``it`` into ``run_dir/model_<it>.pt`` (between rsl-rl's own saves: a
+    time-up or a Ctrl-C), so that ``--resume`` continues after it."""
+    runner.current_learning_iteration = it
+    path = Path(run_dir) / f"model_{it}.pt"
     runner.save(str(path))
     return path
 

@@ -336,10 +336,11 @@ class _ChunkedLearn:
 
     def save(self, it: int) -> Path:
         """Checkpoint the runner as iteration ``it`` (a time-up or Ctrl-C between rsl-rl's own saves)."""
-        self.runner.current_learning_iteration = it
-        self.runner.save(str(self.run_dir / f"model_{it}.pt"))
+        from .runner import save_as_iteration
+
+        path = save_as_iteration(self.runner, self.run_dir, it)
         self.keep_newest(it)
-        return self.run_dir / f"model_{it}.pt"
+        return path
 
 
 class _TimeUp(Exception):
