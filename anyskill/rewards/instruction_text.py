@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions", "named_vertical"]
+__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions", "named_vertical", "mirror_sides"]
 
 OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
 _DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
@@ -85,3 +85,16 @@ def named_vertical(text: str) -> str | None:
     words = set(_words(_OFF_THE_GROUND.sub(" up ", _UP_COMPOUND.sub(" ", _UP_AND_DOWN.sub(" ", text.lower())))))
     named = [d for d, ws in _VERTICAL_WORDS.items() if words & ws]
     return named[0] if len(named) == 1 else None
+
+
+_SIDE = re.compile(r"\b(left|right)\b", re.IGNORECASE)
+
+
+def mirror_sides(text: str) -> str:
+    """The text with "left" and "right" swapped (whole words, keeping their case): the mirror image's words."""
+    def swap(m: re.Match) -> str:
+        word = m.group(0)
+        other = "right" if word.lower() == "left" else "left"
+        return other.upper() if word.isupper() else other.capitalize() if word[0].isupper() else other
+
+    return _SIDE.sub(swap, text)

@@ -356,6 +356,58 @@ class TestActivities:
         assert far.abs().max() < 1e-6  # unrelated text: below the threshold, unchanged
 
 
+class TestExemplars:
+    """The posecodes' exemplar sentences: mirrored to the other side, checked by name, kept apart from the labelled sets."""
+
+    def test_mirror_swaps_whole_side_words_and_keeps_their_case(self):
+        from anyskill.rewards.instruction_text import mirror_sides
+
+        assert mirror_sides("Lift your Right knee, LEFT foot down; stand upright") == \
+            "Lift your Left knee, RIGHT foot down; stand upright"  # fmt: skip
+        assert mirror_sides(mirror_sides("turn left, then right")) == "turn left, then right"
+
+    def test_the_other_side_gets_the_mirrored_sentences(self, tmp_path):
+        import json
+
+        from anyskill.rewards.offline_scorer import load_exemplars
+
+        phrases = ["lifting the left knee high", "lifting the right knee high", "squatting down", "a person"]
+        table = {"exemplars": {"lifting the right knee high": ["Raise your right knee."], "squatting down": ["Squat."],
+                               "juggling": ["Juggle three balls."]}}  # a name this vocabulary lacks: skipped
+        assert load_exemplars(table, phrases) == [("Raise your left knee.",), ("Raise your right knee.",), ("Squat.",), ()]
+        bad = tmp_path / "ex.json"
+        bad.write_text(json.dumps({"exemplars": {"squatting down": ["Squat.", ""]}}))
+        with pytest.raises(ValueError, match=r"ex.json: exemplars\['squatting down'\] must be a list of non-empty"):
+            load_exemplars(bad, phrases)
+        bad.write_text("{")
+        with pytest.raises(ValueError, match="ex.json: cannot read"):
+            load_exemplars(bad, phrases)
+
+    def test_shipped_exemplars_name_posecodes_and_no_labelled_instruction(self):
+        import json
+
+        from anyskill.rewards.instruction_text import mirror_sides
+        from anyskill.rewards.offline_scorer import DEVSET_PATH, EXEMPLARS_PATH, load_exemplars
+
+        phrases = PoseCaptioner().phrases
+        table = json.loads(EXEMPLARS_PATH.read_text())["exemplars"]
+        assert all(n in phrases and mirror_sides(n) in phrases for n in table)  # stale names would be skipped silently
+        per = load_exemplars(EXEMPLARS_PATH, phrases)
+        assert sum(len(e) >= 20 for e in per) == len(phrases) - 1  # all but "a person"
+        norm = lambda t: "".join(c for c in t.lower() if c.isalnum() or c == " ").strip()  # noqa: E731
+        labelled = {norm(p["instruction"]) for path in [DEVSET_PATH, *HELDOUT_SETS.values()]
+                    for p in load_devset(path)["pairs"]}  # fmt: skip
+        assert not labelled & {norm(t) for e in per for t in e}
+
+    def test_exemplars_move_the_posecode_embeddings(self):
+        emb = HashingEmbedder(dim=64)
+        ex = {"exemplars": {"squatting down": ["sink low on bent knees"]}}
+        with_ex, without = OfflineScorer(embedder=emb, exemplars=ex), OfflineScorer(embedder=emb, exemplars=None)
+        j = with_ex.captioner.phrases.index("squatting down")
+        moved = (with_ex.phrase_embeddings - without.phrase_embeddings).norm(dim=1)
+        assert moved[j] > 0.05 and moved.sum() == moved[j]
+
+
 @needs_minilm
 class TestMiniLM:
     @pytest.fixture(scope="class")
@@ -477,12 +529,12 @@ class TestDevSet:
 
 
 # measured by scripts/eval_offline_scorer.py (posecode space, no prior, relevance_z 1.0, activity lexicon, the
-# shipped calibration, which was fitted on every one of these sets): dev set top-1 0.479, top-3 0.875; held-out
-# 0.568 / 0.973; second 0.667 / 0.812; third 0.583 / 0.833; fourth 0.500 / 0.917; fifth 0.458 / 0.750; sixth
-# 0.500 / 0.896; seventh 0.375 / 0.604; eighth 0.438 / 0.708. Bounds leave a few pairs of slack.
-BOUNDS = {"devset": (0.42, 0.81), "heldout": (0.51, 0.91), "heldout2": (0.60, 0.75), "heldout3": (0.52, 0.77),
-          "heldout4": (0.44, 0.85), "heldout5": (0.39, 0.69), "heldout6": (0.44, 0.83), "heldout7": (0.31, 0.54),
-          "heldout8": (0.37, 0.64)}
+# posecode exemplars, the shipped calibration, which was fitted on every one of these sets): dev set top-1 0.583,
+# top-3 0.896; held-out 0.595 / 0.946; second 0.604 / 0.854; third 0.604 / 0.854; fourth 0.562 / 0.917; fifth
+# 0.458 / 0.792; sixth 0.542 / 0.875; seventh 0.396 / 0.688; eighth 0.521 / 0.750. Bounds leave a few pairs of slack.
+BOUNDS = {"devset": (0.52, 0.83), "heldout": (0.54, 0.89), "heldout2": (0.54, 0.79), "heldout3": (0.54, 0.79),
+          "heldout4": (0.50, 0.85), "heldout5": (0.39, 0.73), "heldout6": (0.48, 0.81), "heldout7": (0.33, 0.62),
+          "heldout8": (0.45, 0.69)}
 
 
 def test_empty_and_over_long_texts_are_refused_by_name():
