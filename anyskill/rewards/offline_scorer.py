@@ -609,7 +609,7 @@ class OfflineScorer:
 
     def grounding(self, text: str) -> float:
         """How close a text comes to anything this scorer can see: MiniLM's best cosine to a posecode
-        phrase or a lexicon activity, over the text's clauses. Every instruction of the labelled sets reaches 0.46;
+        phrase or a lexicon activity, over the text's clauses. Every instruction of the labelled sets reaches 0.52;
         "make a sandwich" reaches 0.26, "12345" 0.18: below :data:`GROUNDING_MIN` the reward is noise."""
         emb = self.text_embeddings(split_clauses(text) or [text])
         best = (emb @ self.phrase_embeddings.T).max()

@@ -15,8 +15,8 @@ ACTS = [{"texts": ["juggling"], "posecodes": ["raising both arms above the head"
 
 
 @pytest.fixture(scope="module")
-def scorer():
-    return OfflineScorer(embedder=HashingEmbedder(dim=256), activities=ACTS)
+def scorer():  # the posecodes' own texts only (no exemplars), so a phrase's own words match it under bag-of-words
+    return OfflineScorer(embedder=HashingEmbedder(dim=256), activities=ACTS, exemplars=None)
 
 
 def test_activity_is_rewritten_into_its_posecodes(scorer):
