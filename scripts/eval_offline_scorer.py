@@ -9,11 +9,12 @@
 * held-out pairs (``anyskill/data/pose_text_heldout.json``, written independently and never used
   for tuning) ranked the same way, and the combined set (every instruction of both, so more
   distractors);
-* held-out sets 2-8 (``pose_text_heldout{2..8}.json``, 48 pairs each, each written blind by someone
+* held-out sets 2-9 (``pose_text_heldout{2..9}.json``, 48 pairs each, each written blind by someone
   who never read the captioner's phrases or the activity lexicon; sets 2-6 were tuned on after their
-  blind scoring, sets 7 and 8 only through the fitted calibration), ranked the same way. With the
-  calibration (the default) every set was in its fit: ``scripts/fit_scorer_calibration.py --cv``
-  gives each set's score with a calibration fitted on the others;
+  blind scoring, sets 7 and 8 only through the fitted calibration, set 9 not at all), ranked the same
+  way. With the calibration (the default) every set but the ninth was in its fit:
+  ``scripts/fit_scorer_calibration.py --cv --exclude heldout9`` gives each of the others' score with a
+  calibration fitted on the rest;
 * paraphrases: for each pair of same-meaning texts, the Spearman correlation of their scores
   over every ``frame_stride``-th frame of the listed clips, and the overlap of their top-k frames;
   control pairs (different meanings) give the level to compare against;

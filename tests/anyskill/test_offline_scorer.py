@@ -531,10 +531,11 @@ class TestDevSet:
 # measured by scripts/eval_offline_scorer.py (posecode space, no prior, relevance_z 1.0, activity lexicon, the
 # posecode exemplars, the shipped calibration, which was fitted on every one of these sets): dev set top-1 0.583,
 # top-3 0.896; held-out 0.595 / 0.946; second 0.604 / 0.854; third 0.604 / 0.854; fourth 0.562 / 0.917; fifth
-# 0.458 / 0.792; sixth 0.542 / 0.875; seventh 0.396 / 0.688; eighth 0.521 / 0.750. Bounds leave a few pairs of slack.
+# 0.458 / 0.792; sixth 0.542 / 0.875; seventh 0.396 / 0.688; eighth 0.521 / 0.750; ninth (not in the fit) 0.562 /
+# 0.833. Bounds leave a few pairs of slack.
 BOUNDS = {"devset": (0.52, 0.83), "heldout": (0.54, 0.89), "heldout2": (0.54, 0.79), "heldout3": (0.54, 0.79),
           "heldout4": (0.50, 0.85), "heldout5": (0.39, 0.73), "heldout6": (0.48, 0.81), "heldout7": (0.33, 0.62),
-          "heldout8": (0.45, 0.69)}
+          "heldout8": (0.45, 0.69), "heldout9": (0.50, 0.77)}
 
 
 def test_empty_and_over_long_texts_are_refused_by_name():
