@@ -94,7 +94,7 @@ def mirror_sides(text: str) -> str:
     """The text with "left" and "right" swapped (whole words, keeping their case): the mirror image's words."""
     def swap(m: re.Match) -> str:
         word = m.group(0)
-        other = "right" if word.lower() == "left" else "left"
+        other = OPPOSITE[word.lower()]
         return other.upper() if word.isupper() else other.capitalize() if word[0].isupper() else other
 
     return _SIDE.sub(swap, text)
