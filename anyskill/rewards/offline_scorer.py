@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..atomic_io import read_json_entry
 from .instruction_text import OPPOSITE as _OPPOSITE
 from .instruction_text import named_directions as _named_directions
 from .instruction_text import named_vertical as _named_vertical
@@ -326,12 +327,8 @@ class HashingEmbedder:
 def load_activities(path: str | Path = ACTIVITIES_PATH, phrases: Sequence[str] | None = None) -> list[dict]:
     """The activity lexicon: [{texts: [str, ...], posecodes: [canonical phrase, ...]}], checked against
     ``phrases`` (the captioner's canonical texts) with errors that name the file and the entry."""
-    path = Path(path)
-    try:
-        entries = json.loads(path.read_text())["activities"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: cannot read an 'activities' list ({exc})") from None
-    _check_activities(entries, phrases, str(path))
+    where, entries = read_json_entry(path, "activities", list, "activity lexicon")
+    _check_activities(entries, phrases, where)
     return entries
 
 
@@ -344,14 +341,7 @@ def load_exemplars(source: str | Path | Mapping = EXEMPLARS_PATH, phrases: Seque
     Posecodes the file does not list get none; listed names that ``phrases`` lacks are skipped (a smaller
     vocabulary, e.g. an ablation's). The scorer adds the sentences to each posecode's own texts, whose embeddings
     it averages: the mean of 20-odd ways of asking for a pose is a steadier target than two or three phrases."""
-    where = str(source) if not isinstance(source, Mapping) else "exemplars"
-    try:
-        data = source if isinstance(source, Mapping) else json.loads(Path(source).read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{where}: cannot read the posecode exemplars ({exc})") from None
-    table = data.get("exemplars") if isinstance(data, Mapping) else None
-    if not isinstance(table, Mapping):
-        raise ValueError(f"{where}: needs an 'exemplars' object {{posecode phrase: [sentence, ...]}}")
+    where, table = read_json_entry(source, "exemplars", dict, "posecode exemplars")
     for name, texts in table.items():
         if not isinstance(texts, list) or not all(isinstance(t, str) and t.strip() for t in texts):
             raise ValueError(f"{where}: exemplars[{name!r}] must be a list of non-empty strings")
@@ -456,7 +446,6 @@ class OfflineScorer:
         self._init_activities()
         if prior is not None:
             self.set_prior(prior)
-        self._text_cache: dict[str, Tensor] = {}
 
     def _init_activities(self) -> None:
         """Activity embeddings (K, E) (each the normalised mean of its texts') and unit posecode vectors (K, P)."""
@@ -525,14 +514,10 @@ class OfflineScorer:
                                         wp.to_torch(env.root_ang_vel))  # fmt: skip
 
     def text_embeddings(self, texts: Sequence[str]) -> Tensor:
-        """Encoder embeddings (M, E) of the texts (each distinct text encoded once, then cached)."""
-        new = [t for t in dict.fromkeys(texts) if t not in self._text_cache]
-        if new:
-            for t, e in zip(new, self.embedder.encode(new).float().to(self.device)):
-                self._text_cache[t] = e
+        """Encoder embeddings (M, E) of the texts (MiniLM caches each sentence it has encoded)."""
         if not texts:
             return torch.zeros(0, self.phrase_embeddings.shape[1], device=self.device)
-        return torch.stack([self._text_cache[t] for t in texts])
+        return self.embedder.encode(list(texts)).float().to(self.device)
 
     def text_features(self, texts: Sequence[str]) -> Tensor:
         """Instructions -> (M, D) unit vectors in the scorer's space.

@@ -16,13 +16,14 @@ instructions for each frame, and over its frames for each instruction (temperatu
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import torch
 from torch import Tensor
+
+from ..atomic_io import read_json_entry
 
 __all__ = ["load_calibration", "fit_calibration", "calibration_record", "mirror_groups"]
 
@@ -32,19 +33,10 @@ def load_calibration(source: str | Path | Mapping, phrases: Sequence[str]) -> tu
 
     Posecodes the file does not name get 0 (no change: e.g. a scene's object phrases); a name the
     captioner does not have means the file is stale, and is refused by name."""
-    where = str(source) if not isinstance(source, Mapping) else "calibration"
-    if isinstance(source, Mapping):
-        data = source
-    else:
-        try:
-            data = json.loads(Path(source).read_text())
-        except FileNotFoundError:
-            raise FileNotFoundError(f"scorer calibration {where} not found (calibration=None scores without one)") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{where}: not valid JSON ({e})") from None
-    table = data.get("posecodes") if isinstance(data, Mapping) else None
-    if not isinstance(table, Mapping):
-        raise ValueError(f"{where}: needs a 'posecodes' object {{phrase: {{log_weight, text_bias}}}}")
+    try:
+        where, table = read_json_entry(source, "posecodes", dict, "scorer calibration")
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"{e} (calibration=None scores without one)") from None
     unknown = sorted(set(table) - set(phrases))
     if unknown:
         raise ValueError(f"{where}: posecodes the captioner does not have: {unknown[:5]} "

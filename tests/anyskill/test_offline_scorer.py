@@ -143,7 +143,7 @@ class TestPoseCaptioner:
 
 
 class TestScorerInterface:
-    """Shapes, unit norms and caching with the deterministic test embedder (no MiniLM needed)."""
+    """Shapes and unit norms with the deterministic test embedder (no MiniLM needed)."""
 
     @pytest.mark.parametrize("space", OfflineScorer.SPACES)
     def test_shapes_and_unit_norms(self, space):
@@ -157,7 +157,6 @@ class TestScorerInterface:
         assert torch.allclose(t.norm(dim=-1), torch.ones(3), atol=1e-5)
         s = sc.similarity(f, t)
         assert s.shape == (4, 3) and torch.allclose(s[:, 0], s[:, 2])
-        assert len(sc._text_cache) == 2
 
     def test_prior_is_the_mean_activation(self):
         sc = OfflineScorer(embedder=HashingEmbedder(dim=16))
@@ -342,8 +341,13 @@ class TestActivities:
         with pytest.raises(ValueError, match="activity 0 needs"):
             load_activities(bad)
         bad.write_text("{")
-        with pytest.raises(ValueError, match="acts.json"):
+        with pytest.raises(ValueError, match="acts.json: not valid JSON"):
             load_activities(bad)
+        bad.write_text(json.dumps({"activities": {"texts": ["juggling"]}}))
+        with pytest.raises(ValueError, match="acts.json: needs a top-level 'activities' list"):
+            load_activities(bad)
+        with pytest.raises(FileNotFoundError, match="activity lexicon file .*nothere.json not found"):
+            load_activities(tmp_path / "nothere.json")
 
     def test_an_activity_text_asks_for_its_posecodes(self):
         acts = [{"texts": ["juggling"], "posecodes": ["raising both arms above the head", "standing still"]}]
@@ -380,7 +384,7 @@ class TestExemplars:
         with pytest.raises(ValueError, match=r"ex.json: exemplars\['squatting down'\] must be a list of non-empty"):
             load_exemplars(bad, phrases)
         bad.write_text("{")
-        with pytest.raises(ValueError, match="ex.json: cannot read"):
+        with pytest.raises(ValueError, match="ex.json: not valid JSON, cannot read the posecode exemplars"):
             load_exemplars(bad, phrases)
 
     def test_shipped_exemplars_name_posecodes_and_no_labelled_instruction(self):
@@ -422,6 +426,8 @@ class TestMiniLM:
         assert e.shape == (2, 384)
         assert torch.allclose(e[0, :4], ref0, atol=1e-5) and torch.allclose(e[1, :4], ref1, atol=1e-5)
         assert float(e[0] @ e[1]) == pytest.approx(0.72673, abs=1e-4)
+        again = scorer.embedder.encode(["lift both hands up", "raise both arms"])  # from the cache, in the asked order
+        assert torch.equal(again, e.flip(0)) and {"raise both arms", "lift both hands up"} <= set(scorer.embedder._cache)
 
     def test_wordpiece_handles_punctuation_case_and_long_words(self, scorer):
         tok = scorer.embedder.tokenizer
