@@ -1,7 +1,8 @@
 """Collect runs/text_table/<i>/{scores,baselines}.json into a markdown table and JSON (stdout and <root>/table.json).
 
 Scores are over full-length evaluation episodes (only a fall ends one early): the mean over the
-steps alive, and in brackets the sum over the full length with the steps after a fall as 0. A run
+steps alive, and in brackets the sum over the full length with the steps after a fall as 0. "Down at
+the end": the share of worlds that fell or lay on the ground (head under 0.4 m) over the last second. A run
 trained on a rewrite of its instruction (``train-text --enhance``) is scored against the instruction."""
 
 from __future__ import annotations
@@ -30,13 +31,16 @@ def main(root: str = "runs/text_table") -> None:
                      "best_clip_latent_all_starts_falls_as_zero": b.get("best_clip_latent_score_all_starts_falls_as_zero"),
                      "random_fall_rate": b["random_latent_fall_rate"],
                      "best_clip_fall_rate_all_starts": b.get("best_clip_latent_fall_rate_all_starts"),
+                     "down_rate": s.get("down_rate"), "random_down_rate": b.get("random_latent_down_rate"),
+                     "best_clip_down_rate_all_starts": b.get("best_clip_latent_down_rate_all_starts"),
                      "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
                      "trained_drop_rule": s.get("similarity_score_drop_rule"),
                      "episode_hlc_steps_drop_rule": s.get("mean_episode_length_hlc_steps_drop_rule"),
                      "worlds": s["num_worlds"], "scorer": s["scorer"], "scene": b.get("scene")})
     print("| instruction | trained HLC | random latents | best clip latent from every start (clip) "
-          "| best clip, one-world screening | fall rate: trained / random / best clip |")
-    print("| --- | --- | --- | --- | --- | --- |")
+          "| best clip, one-world screening | fall rate: trained / random / best clip "
+          "| down at the end (fell or lying): trained / random / best clip |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
 
     def pair(a, b):  # score over the steps alive (score with the steps after a fall as 0)
         return f"{a:.1f}" if b is None else f"{a:.1f} ({b:.1f})"
@@ -46,10 +50,12 @@ def main(root: str = "runs/text_table") -> None:
                                                                          r["best_clip_latent_all_starts_falls_as_zero"])
         falls = f"{r['fall_rate']:.2f} / {r['random_fall_rate']:.2f} / " + (
             "-" if r["best_clip_fall_rate_all_starts"] is None else f"{r['best_clip_fall_rate_all_starts']:.2f}")
+        rates = [r["down_rate"], r["random_down_rate"], r["best_clip_down_rate_all_starts"]]
+        downs = " / ".join("-" if v is None else f"{v:.2f}" for v in rates)  # runs from before session 16: -
         where = f" (scene: {r['scene']})" if r["scene"] else ""
         print(f"| {r['text']}{where} | {pair(r['trained'], r['trained_falls_as_zero'])} "
               f"| {pair(r['random_latent'], r['random_latent_falls_as_zero'])} "
-              f"| {every} ({r['best_clip'].removesuffix('.npz')}) | {r['best_clip_latent']:.1f} | {falls} |")
+              f"| {every} ({r['best_clip'].removesuffix('.npz')}) | {r['best_clip_latent']:.1f} | {falls} | {downs} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 

@@ -28,7 +28,13 @@ from ..kernels import observations as obs_kernels
 from ..kernels import pd_control, resets, termination
 from ..sim import HumanoidSim, PDMode, SimConfig
 
-__all__ = ["EnvConfig", "HumanoidEnv"]
+__all__ = ["DOWN_HEAD_HEIGHT", "EnvConfig", "HumanoidEnv"]
+
+DOWN_HEAD_HEIGHT = 0.4
+"""[m] A humanoid whose head is lower than this is *down*: lying or collapsed on the ground. The head
+is lower in only 0.3% of the 93 clips' frames (a push-up's bottom, a low crawl). Measured by the
+evaluations, never a termination: the fall rule (head under 0.15 m, as the paper) misses a humanoid
+that lies on its side or front, head 0.3-0.4 m up, which is where a collapsed one often ends."""
 
 
 @dataclass
@@ -133,6 +139,14 @@ class HumanoidEnv(VecEnv):
         self.force_reset_t, self.reset_clip_t, self.reset_time_t = t(self.force_reset), t(self.reset_clip), t(self.reset_time)
         self.terminated_t, self.truncated_t, self.diverged_t = t(self.terminated), t(self.truncated), t(self.diverged)
         self.body_pos_t = t(self.body_pos)
+        self.head_index = names.index("head") if "head" in names else None
+
+    @property
+    def head_height_t(self) -> torch.Tensor:
+        """(N,) head height above the ground [m] of every world now (see :data:`DOWN_HEAD_HEIGHT`)."""
+        if self.head_index is None:
+            raise ValueError(f"this humanoid has no body named 'head' ({self.spec.body_names})")
+        return self.body_pos_t[:, self.head_index, 2]
 
     def _build_motion_table(self) -> list:
         """The motion frames as Warp arrays, in ``kernels.resets.reset_worlds`` argument order."""

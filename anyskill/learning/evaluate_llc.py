@@ -2,6 +2,8 @@
 
 - **fall rate**: worlds started from random reference frames, each driven by one latent
   z = E(a random clip window) for a whole episode (default 10 s); the fraction that fell.
+  ``down_rate`` adds the worlds that did not fall but lay on the ground (head under
+  ``DOWN_HEAD_HEIGHT``, 0.4 m) over the episode's last second: the fall rule misses those.
   ``fall_rate_matched`` is the same with each world started at the first frame of the window
   its latent encodes, so that start state and command agree (how much of the first is asking
   for a crawl from a sprint);
@@ -66,8 +68,11 @@ def frozen_llc_runner(path: str | Path, env_cfg, latent_cfg: dict, motion_lib):
     return SimpleNamespace(env=env, alg=alg, get_inference_policy=lambda device=None: frozen.policy)
 
 
-def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Run the policy with ``latents`` held fixed; returns (features (steps, N, F), body_pos (steps, N, B, 3), fell (N,))."""
+def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None):
+    """Run the policy with ``latents`` held fixed; returns (features (steps, N, F), body_pos (steps, N, B, 3), fell (N,),
+    ended_down (N,): fell, or the head under :data:`~anyskill.envs.DOWN_HEAD_HEIGHT` over the episode's last second)."""
+    from ..envs import DOWN_HEAD_HEIGHT
+
     env, base = runner.env, runner.env.env
     policy = runner.get_inference_policy(device=env.device)
     n = env.num_envs
@@ -80,6 +85,7 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     features, bodies = [], []
     fell = torch.zeros(n, dtype=torch.bool, device=env.device)
     finished = torch.zeros(n, dtype=torch.bool, device=env.device)
+    down_steps = torch.zeros(n, dtype=torch.long, device=env.device)  # successive steps down, in the first episode
     with torch.inference_mode():
         for _ in range(steps):
             obs = env.get_observations()
@@ -87,9 +93,13 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
             features.append(extras["observations_before_reset"].clone())
             bodies.append(base.body_pos_t.clone())
             fell |= base.terminated_t & ~finished
+            live = ~finished & ~dones  # a world finished in this step was reset: its state is the next episode's
+            down = base.head_height_t < DOWN_HEAD_HEIGHT
+            down_steps = torch.where(live, torch.where(down, down_steps + 1, torch.zeros_like(down_steps)), down_steps)
             finished |= dones
             env.latents.copy_(latents)  # keep the commanded latent after resets too
-    return torch.stack(features), torch.stack(bodies), fell
+    ended_down = fell | (down_steps >= int(round(base.cfg.sim.control_hz)))
+    return torch.stack(features), torch.stack(bodies), fell, ended_down
 
 
 def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, fidelity_seconds: float = 4.0,
@@ -108,10 +118,10 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         windows, win_clips, win_starts = feats.sample_windows(n, enc.window)
         z_random = enc(windows)
     episode_steps = int(round(episode_seconds * hz))
-    _, _, fell = _fixed_latent_rollout(runner, z_random, episode_steps)
+    _, _, fell, ended_down = _fixed_latent_rollout(runner, z_random, episode_steps)
     fall_rate = float(fell.float().mean())
     st = ml.state_at(win_clips, win_starts.float() / ml.fps.to(win_starts.device)[win_clips])
-    _, _, fell_matched = _fixed_latent_rollout(runner, z_random, episode_steps, st)
+    _, _, fell_matched, down_matched = _fixed_latent_rollout(runner, z_random, episode_steps, st)
     fall_rate_matched = float(fell_matched.float().mean())
 
     # latent fidelity: one world per clip (in chunks of num_envs worlds)
@@ -125,7 +135,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
         pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
         st = ml.state_at(pad, torch.zeros(n, device=feats.device))
-        f, bodies, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
+        f, bodies, _, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
         with torch.inference_mode():
             made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
         z_made.append(made)
@@ -141,6 +151,8 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "episode_seconds": episode_seconds,
         "fall_rate": fall_rate,
         "fall_rate_matched": fall_rate_matched,
+        "down_rate": float(ended_down.float().mean()),  # fell, or lay on the ground over the last second
+        "down_rate_matched": float(down_matched.float().mean()),
         "fidelity_seconds": fidelity_seconds,
         "num_clips": num_clips,
         "top1_retrieval": float((rank < 1).float().mean()),

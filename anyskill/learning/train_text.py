@@ -272,7 +272,8 @@ class PolicySelection:
             hlc_env.reset()
         score = float(ep["score_falls_as_zero"].mean())
         self.history.append({"iteration": iteration, "score_falls_as_zero": round(score, 3),
-                             "fall_rate": float(ep["fell"].float().mean())})
+                             "fall_rate": float(ep["fell"].float().mean()),
+                             "down_rate": float(ep["ended_down"].float().mean())})
         if runner.logger.writer is not None:
             runner.logger.writer.add_scalar("Selection/score_falls_as_zero", score, iteration)
         if self.best_score is None or score > self.best_score:
@@ -523,8 +524,10 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
     start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
     a fall count as 0, so falling early cannot raise it), ``lengths`` (HLC steps), ``num_frames`` (of
-    ``frames``, those of the episode), ``fell`` (bool), ``similarity`` (N, steps + 1) and,
-    with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
+    ``frames``, those of the episode), ``fell`` (bool), ``similarity`` (N, steps + 1), ``time_down``
+    (the share of the full length's HLC steps the world was *down*, head under
+    :data:`~anyskill.envs.DOWN_HEAD_HEIGHT`, or fallen), ``ended_down`` (bool: fell, or down over each
+    of the last :data:`ENDED_DOWN_STEPS` HLC steps) and, with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
     """
     rule = env.cfg_hlc.early_termination
     env.cfg_hlc.early_termination = rule and similarity_termination
@@ -534,7 +537,13 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
         env.cfg_hlc.early_termination = rule
 
 
+ENDED_DOWN_STEPS = 6
+"""HLC steps (1 s) a world must stay down at the end of an episode to count as ``ended_down``."""
+
+
 def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: int = 0) -> dict:
+    from ..envs import DOWN_HEAD_HEIGHT
+
     env.env.restart_reset_sampling(starts)  # every policy scored from the same starts
     obs = env.reset()
     env.recorder = [env.body_poses()] if record else None
@@ -542,6 +551,8 @@ def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: 
     lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
     num_frames = torch.ones_like(lengths)  # recorded frames of the episode: the start, then each LLC step's
     fell = torch.zeros_like(alive)
+    down = env.env.head_height_t < DOWN_HEAD_HEIGHT
+    downs = []  # (N,) per HLC step: down or fallen; a world that timed out keeps its last state's
     length = int(env.max_episode_length) if steps is None else min(int(steps), int(env.max_episode_length))
     for step in range(length):
         obs, _, done, extras = env.step(act(obs, step))
@@ -549,14 +560,19 @@ def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: 
         lengths += alive.long()
         num_frames += alive.long() * extras["llc_steps_in_episode"]
         fell |= extras["fell"] & alive  # during any of the step's LLC steps
+        down = torch.where(alive & ~done, env.env.head_height_t < DOWN_HEAD_HEIGHT, down) | fell
+        downs.append(down.clone())
         alive &= ~done
         if not alive.any():
             break
+    downs += [fell.clone()] * (length - len(downs))  # every world finished early: the rest counts as the falls do
+    downs = torch.stack(downs, dim=1)
     sim = torch.stack(sims, dim=1)
     valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
     total = 100.0 * (sim * valid).sum(1)
     out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (length + 1),
-           "lengths": lengths, "num_frames": num_frames, "fell": fell, "similarity": sim}
+           "lengths": lengths, "num_frames": num_frames, "fell": fell, "similarity": sim,
+           "time_down": downs.float().mean(1), "ended_down": fell | downs[:, -ENDED_DOWN_STEPS:].all(1)}
     if record:
         out["frames"] = torch.stack(env.recorder, dim=1)
         env.recorder = None
@@ -590,6 +606,7 @@ def text_baselines(env) -> dict:
     return {"random_latent_score": round(float(rand["score"].mean()), 3),
             "random_latent_score_falls_as_zero": round(float(rand["score_falls_as_zero"].mean()), 3),
             "random_latent_fall_rate": float(rand["fell"].float().mean()),
+            "random_latent_down_rate": float(rand["ended_down"].float().mean()),
             "random_latent_episode_hlc_steps": float(rand["lengths"].float().mean()),
             "best_clip_latent_score": round(float(scores[k]), 3),
             "best_clip": names[best_clip] if names else best_clip,
@@ -597,6 +614,7 @@ def text_baselines(env) -> dict:
             "best_clip_latent_score_all_starts": round(float(every["score"].mean()), 3),
             "best_clip_latent_score_all_starts_falls_as_zero": round(float(every["score_falls_as_zero"].mean()), 3),
             "best_clip_latent_fall_rate_all_starts": float(every["fell"].float().mean()),
+            "best_clip_latent_down_rate_all_starts": float(every["ended_down"].float().mean()),
             "clip_latent_fall_rate": float(fell.float().mean()),
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 
@@ -610,6 +628,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     ``scores["original_text"]``: the number to compare with a policy trained on the words themselves."""
     import imageio
 
+    from ..envs import DOWN_HEAD_HEIGHT
     from ..plots import plot_scalars
 
     out_dir = Path(out_dir)
@@ -633,6 +652,10 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         "similarity_score_falls_as_zero": round(float(ep["score_falls_as_zero"].mean()), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
         "fall_rate": float(ep["fell"].float().mean()),
+        "down_rate": float(ep["ended_down"].float().mean()),  # fell, or lay on the ground over the last second
+        "time_down": round(float(ep["time_down"].mean()), 3),  # share of the episode on the ground or fallen
+        "best_world_ended_down": bool(ep["ended_down"][best]),
+        "down_head_height": DOWN_HEAD_HEIGHT,
         "num_worlds": env.num_envs,
     }
     if env.cfg_hlc.early_termination:  # the same policy scored with training's similarity-drop rule on
@@ -651,7 +674,8 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         scores["original_text"] = {"text": original_text,
                                    "similarity_score": round(float(other["score"].mean()), 3),
                                    "similarity_score_falls_as_zero": round(float(other["score_falls_as_zero"].mean()), 3),
-                                   "fall_rate": float(other["fell"].float().mean())}
+                                   "fall_rate": float(other["fell"].float().mean()),
+                                   "down_rate": float(other["ended_down"].float().mean())}
     write_json_atomic(scores, out_dir / "scores.json")
     tmp = out_dir / "states.tmp.npz"
     np.savez_compressed(tmp, body_pos=frames[..., :3].cpu().numpy(), body_rot=frames[..., 3:].cpu().numpy(),

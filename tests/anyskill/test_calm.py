@@ -174,6 +174,7 @@ class TestTinyTraining:
 
         metrics = evaluate_llc(runner, tmp_path / "eval", episode_seconds=0.5, fidelity_seconds=1.0, num_videos=2, run_dir=tmp_path)
         assert metrics["num_clips"] == 3 and 0.0 <= metrics["fall_rate"] <= 1.0 and 0.0 <= metrics["fall_rate_matched"] <= 1.0
+        assert metrics["fall_rate"] <= metrics["down_rate"] <= 1.0 and metrics["fall_rate_matched"] <= metrics["down_rate_matched"]
         assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
         for name in ("eval.json", "llc_grid.gif", "curves.png"):
             assert (tmp_path / "eval" / name).stat().st_size > 0

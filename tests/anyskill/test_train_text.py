@@ -40,6 +40,7 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     saved = json.loads((tmp_path / "out" / "scores.json").read_text())
     assert saved == scores and saved["scorer"] == "head-height stand-in"
     assert 0 < saved["similarity_score"] <= 100 and 0 < saved["mean_episode_length_hlc_steps"] <= 4
+    assert saved["fall_rate"] <= saved["down_rate"] <= 1.0 and saved["down_head_height"] == 0.4  # a fall is down too
     states = np.load(tmp_path / "out" / "states.npz")
     assert states["body_pos"].shape[0] == 4 and states["body_pos"].shape[2:] == (15, 3)
     assert states["body_rot"].shape[2:] == (15, 4) and list(states["body_names"])[0] == "pelvis"
@@ -210,6 +211,7 @@ def test_baselines_score_random_and_single_clip_latents():
     again = run_text_episode(env, lambda obs, step: llc.latents[best].expand(3, -1))
     assert out["best_clip_latent_score_all_starts"] == round(float(again["score"].mean()), 3)
     assert out["best_clip_latent_fall_rate_all_starts"] == float(again["fell"].float().mean())
+    assert out["best_clip_latent_down_rate_all_starts"] == float(again["ended_down"].float().mean())
     # episodes of 10 LLC steps: at most 2 HLC steps
     assert 0.0 <= out["random_latent_fall_rate"] <= 1.0 and 0.0 <= out["clip_latent_fall_rate"] <= 1.0
     assert 1 <= out["best_clip_episode_hlc_steps"] <= 2 and 1 <= out["clip_latent_episode_hlc_steps"] <= 2
@@ -435,6 +437,18 @@ def test_a_fall_scores_zero_for_the_rest_of_the_episode_in_the_falls_as_zero_sco
     alive = ep["lengths"].float() + 1  # the start and every step up to the fall
     torch.testing.assert_close(ep["score_falls_as_zero"], ep["score"] * alive / (env.max_episode_length + 1))
     assert (ep["score_falls_as_zero"] < ep["score"]).all()
+
+
+def test_a_humanoid_lying_on_the_ground_counts_as_down_though_it_did_not_fall():
+    # zero LLC actions from rest, no fall rule: the humanoid collapses within ~2 s and lies there
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default",
+                                 min_body_height={}, episode_length=120))  # fmt: skip
+    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
+    ep = run_text_episode(env, lambda obs, step: torch.ones(2, D))
+    assert not ep["fell"].any() and (ep["lengths"] == env.max_episode_length).all()
+    assert ep["ended_down"].all() and ((ep["time_down"] > 0.2) & (ep["time_down"] < 0.9)).all()
+    early = run_text_episode(env, lambda obs, step: torch.ones(2, D), steps=2)  # the first 1/3 s: still up
+    assert not early["ended_down"].any() and (early["time_down"] == 0).all()
 
 
 def test_the_recorded_episode_ends_before_the_reset_state():
