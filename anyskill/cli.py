@@ -140,7 +140,7 @@ def _cmd_train_text(args) -> None:
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start,
-        hlc={k: getattr(args, k) for k in _HLC_ARGS}, scene=args.scene)
+        hlc={k: getattr(args, k) for k in _HLC_ARGS}, scene=args.scene, fall_head_height=args.fall_head_height)
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
@@ -149,6 +149,7 @@ def _cmd_train_text(args) -> None:
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
                "init": args.init, "select_every": args.select_every, "num_envs": env.num_envs,
+               "fall_head_height": args.fall_head_height,
                **_scorer_reading(env.scorer, env.text)}
     if not args.resume:  # a resumed run keeps the record of how it began
         write_json_atomic(run_cfg, run_dir / "text_run.json")
@@ -178,7 +179,7 @@ def _cmd_train_text(args) -> None:
 
 
 _RUN_DEFAULTS = {"start": "rest", "init": "spread", "select_every": 0, "manifold_temperature": 0.0, "alive_bonus": 0.0,
-                 "projection": False, "overrides": [], "scene": None, "clip_checkpoint": None}
+                 "projection": False, "overrides": [], "scene": None, "clip_checkpoint": None, "fall_head_height": 0.15}
 """What a train-text run did about an option recorded in text_run.json only later (runs from before it)."""
 _RUN_REQUIRED = ("text", "llc", "scorer", "reward", "early_termination")
 
@@ -207,7 +208,8 @@ def _take_run_settings(args, run_dir: Path) -> None:
     if began != args.text:
         raise ValueError(f"--resume: {run_dir} is a run of {began!r}, not {args.text!r} (--run-dir names another run)")
     args.text, args.enhance = cfg["text"], False  # an --enhance run resumes on its rewrite
-    for key in ("llc", "scorer", "clip_checkpoint", "reward", "projection", "start", "init", "select_every", *_HLC_ARGS):
+    for key in ("llc", "scorer", "clip_checkpoint", "reward", "projection", "start", "init", "select_every",
+                "fall_head_height", *_HLC_ARGS):  # fmt: skip
         setattr(args, key, cfg.get(key, getattr(args, key)))  # HLC weights a run did not record: the defaults
     args.no_early_termination = not cfg["early_termination"]
     args.set, args.scene = cfg["overrides"], _run_scene(cfg)
@@ -270,6 +272,12 @@ def _add_init_arg(p) -> None:
                         "the sphere (the paper's / ASE's start)")
 
 
+def _add_fall_arg(p) -> None:
+    p.add_argument("--fall-head-height", type=float, default=0.15,
+                   help="[m] a world whose head is lower has fallen and is reset (0.15: the paper's rule; 0.5, "
+                        "anyskill.envs.DOWN_HEAD_HEIGHT, also resets one lying on its side)")
+
+
 def _add_scene_arg(p) -> None:
     p.add_argument("--scene", default=None,
                    help="an interaction scene: ball, door, chair, pillar (assets_usd/scenes/) or a scene USD file")
@@ -280,8 +288,10 @@ def _cmd_text_baselines(args) -> None:
 
     env, _, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward="cosine",
-        early_termination=True, num_envs=args.num_envs, device=args.device, start=args.start, scene=args.scene)
-    result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), "scene": args.scene, **text_baselines(env)}
+        early_termination=True, num_envs=args.num_envs, device=args.device, start=args.start, scene=args.scene,
+        fall_head_height=args.fall_head_height)
+    result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), "scene": args.scene,
+              "fall_head_height": args.fall_head_height, **text_baselines(env)}
     print(json.dumps(result, indent=2))
     if args.out:
         write_json_atomic(result, args.out)
@@ -309,7 +319,8 @@ def _cmd_eval_text(args) -> None:
     env, renderer, scorer_name, _ = build_text_env(
         args.text or cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
         reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
-        start=cfg["start"], hlc={k: cfg[k] for k in _HLC_ARGS if k in cfg}, scene=_run_scene(cfg))
+        start=cfg["start"], hlc={k: cfg[k] for k in _HLC_ARGS if k in cfg}, scene=_run_scene(cfg),
+        fall_head_height=cfg["fall_head_height"])
     train_cfg = make_hlc_train_cfg()
     apply_overrides(train_cfg, cfg["overrides"] or [])  # the run's --set, so its checkpoint fits
     runner = AtomicRunner(env, train_cfg, log_dir=None, device=env.device)
@@ -438,7 +449,8 @@ def _cmd_train_llc(args) -> None:
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     num_envs = args.num_envs or (4096 if device.startswith("cuda") else 16)
-    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed)
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed,
+                                                 fall_head_height=args.fall_head_height)  # fmt: skip
     if args.save_interval:
         train_cfg["save_interval"] = args.save_interval
     run_dir = Path(args.run_dir)
@@ -529,6 +541,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="the LLC gets a soft nearest latent of its set, softmax(z.L/T) (0: z itself, as the paper)")
     p.add_argument("--seed", type=int, default=0, help="seeds torch and the HLC env (the episode starts do not change)")
     _add_start_arg(p)
+    _add_fall_arg(p)
     _add_scene_arg(p)
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
@@ -572,6 +585,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("text-baselines", help="scores without an HLC: random latents, and the best single clip latent")
     p.add_argument("text")
     _add_start_arg(p)
+    _add_fall_arg(p)
     _add_scene_arg(p)
     p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
     p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"))
@@ -626,6 +640,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--save-interval", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fall-head-height", type=float, default=0.15,
+                   help="[m] an episode ends when the head is lower (0.5 also ends one lying on its side)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a training config key, e.g. --set algorithm.learning_rate=1e-4 (repeatable; "
                         "a resumed run reuses its own)")

@@ -2,7 +2,7 @@
 
 Scores are over full-length evaluation episodes (only a fall ends one early): the mean over the
 steps alive, and in brackets the sum over the full length with the steps after a fall as 0. "Down at
-the end": the share of worlds that fell or lay on the ground (head under 0.4 m) over the last second. A run
+the end": the share of worlds that fell or lay on the ground (head under 0.5 m) over the last second. A run
 trained on a rewrite of its instruction (``train-text --enhance``) is scored against the instruction."""
 
 from __future__ import annotations

@@ -19,15 +19,18 @@ from anyskill.sim import SimConfig
 __all__ = ["make_config"]
 
 
-def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 0) -> tuple[EnvConfig, dict, dict]:
-    """(env_cfg, latent_cfg, train_cfg) for ``num_envs`` worlds."""
+def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 0,
+                fall_head_height: float = 0.15) -> tuple[EnvConfig, dict, dict]:  # fmt: skip
+    """(env_cfg, latent_cfg, train_cfg) for ``num_envs`` worlds; ``fall_head_height``: the head height under
+    which an episode ends as a fall (``anyskill.envs.DOWN_HEAD_HEIGHT``, 0.5 m, also ends a humanoid that
+    lies on its side: at 0.15 m it collects style reward lying there, and the LLC learns to)."""
     env_cfg = EnvConfig(
         sim=SimConfig(num_worlds=num_envs, device=device),
         episode_length=300,
         reset_mode="reference",
         reference_init_prob=1.0,
         # falls: the head, torso or pelvis near the ground (crawling clips keep them above 0.15-0.25 m)
-        min_body_height={"head": 0.15, "torso": 0.15, "pelvis": 0.1},
+        min_body_height={"head": fall_head_height, "torso": 0.15, "pelvis": 0.1},
         seed=seed,
     )
     latent_cfg = {"latent_dim": 64, "disc_window": 10, "latent_steps_min": 30, "latent_steps_max": 150, "seed": seed}

@@ -30,11 +30,11 @@ from ..sim import HumanoidSim, PDMode, SimConfig
 
 __all__ = ["DOWN_HEAD_HEIGHT", "EnvConfig", "HumanoidEnv"]
 
-DOWN_HEAD_HEIGHT = 0.4
-"""[m] A humanoid whose head is lower than this is *down*: lying or collapsed on the ground. The head
-is lower in only 0.3% of the 93 clips' frames (a push-up's bottom, a low crawl). Measured by the
-evaluations, never a termination: the fall rule (head under 0.15 m, as the paper) misses a humanoid
-that lies on its side or front, head 0.3-0.4 m up, which is where a collapsed one often ends."""
+DOWN_HEAD_HEIGHT = 0.5
+"""[m] A humanoid whose head is lower than this is *down*: lying, collapsed or crawling on the ground.
+The head is lower in only 0.65% of the 93 clips' frames (push-ups, crawls); the shipped LLC's
+collapsed humanoids lie with it at 0.22-0.45 m. Measured by the evaluations, never a termination by
+default: the fall rule (head under 0.15 m, as the paper) misses a humanoid lying on its side or front."""
 
 
 @dataclass

@@ -3,7 +3,7 @@
 - **fall rate**: worlds started from random reference frames, each driven by one latent
   z = E(a random clip window) for a whole episode (default 10 s); the fraction that fell.
   ``down_rate`` adds the worlds that did not fall but lay on the ground (head under
-  ``DOWN_HEAD_HEIGHT``, 0.4 m) over the episode's last second: the fall rule misses those.
+  ``DOWN_HEAD_HEIGHT``, 0.5 m) over the episode's last second: the fall rule misses those.
   ``fall_rate_matched`` is the same with each world started at the first frame of the window
   its latent encodes, so that start state and command agree (how much of the first is asking
   for a crawl from a sprint);

@@ -47,13 +47,14 @@ within ~1.5 s under 98% of the clip latents (README)."""
 
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
                     early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference",
-                    hlc: dict | None = None, scene: str | None = None):
+                    hlc: dict | None = None, scene: str | None = None, fall_head_height: float = 0.15):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
     ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
     the renderer, the scorer and the reward; ``hlc`` sets :class:`HLCConfig` fields (``w_text``,
     ``w_latent``, ``alive_bonus``, ...; None values keep the defaults). ``scene``: a shipped scene's
     name or a scene USD (:func:`anyskill.scene.load_scene`): its object joins every world, the camera
-    aims at it, the HLC observes it and the offline scorer gets its object phrases."""
+    aims at it, the HLC observes it and the offline scorer gets its object phrases. ``fall_head_height``: a
+    world whose head is lower has fallen and is reset (0.15 m, the paper's rule)."""
     import warp as wp
 
     from ..envs import EnvConfig, HLCEnv, HumanoidEnv
@@ -67,6 +68,8 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
 
     if start not in START_MODES:
         raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+    if not 0.0 <= fall_head_height < 2.0:
+        raise ValueError(f"fall_head_height (--fall-head-height) must be in [0, 2) m, got {fall_head_height}")
     scene_spec = load_scene(scene) if scene else None
     cfg = hlc_config(early_termination=early_termination, **(hlc or {}))
     text = text.strip()
@@ -81,12 +84,13 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     n = num_envs or (1024 if device.startswith("cuda") else 16)  # CPU: 16 learn faster per minute than 4
     sim_cfg = SimConfig(num_worlds=n, device=device, scene_paths=(str(scene_spec.path),) if scene_spec else ())
     if start == "rest":
-        base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="default"))
+        base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="default", min_body_height={"head": fall_head_height}))
     else:
         from ..motion import MotionLib
 
         motion = MotionLib(device=str(wp.device_to_torch(device)))
-        base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="reference", reference_centered=True), motion_lib=motion)
+        base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="reference", reference_centered=True,
+                                     min_body_height={"head": fall_head_height}), motion_lib=motion)  # fmt: skip
     obj = SceneObject(base.sim, scene_spec) if scene_spec else None
     renderer = BatchRenderer(base.sim, scene_spec.camera() if scene_spec else None)
     scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)),
@@ -524,7 +528,9 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
     start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
     a fall count as 0, so falling early cannot raise it), ``lengths`` (HLC steps), ``num_frames`` (of
-    ``frames``, those of the episode), ``fell`` (bool), ``similarity`` (N, steps + 1), ``time_down``
+    ``frames``, those of the episode), ``fell`` (bool), ``similarity`` (N, steps + 1), ``score_down_as_zero``
+    (as ``score_falls_as_zero``, the steps spent down counted as 0 too: comparable between runs trained
+    with different fall rules, and for upright skills the number that lying down cannot raise), ``time_down``
     (the share of the full length's HLC steps the world was *down*, head under
     :data:`~anyskill.envs.DOWN_HEAD_HEIGHT`, or fallen), ``ended_down`` (bool: fell, or down over each
     of the last :data:`ENDED_DOWN_STEPS` HLC steps) and, with ``record``, ``frames`` (N, LLC steps + 1, bodies, 7).
@@ -570,7 +576,9 @@ def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: 
     sim = torch.stack(sims, dim=1)
     valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
     total = 100.0 * (sim * valid).sum(1)
+    up = torch.cat((torch.ones_like(downs[:, :1]), ~downs), dim=1)[:, : sim.shape[1]] & valid  # (N, steps + 1)
     out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (length + 1),
+           "score_down_as_zero": 100.0 * (sim * up).sum(1) / (length + 1),
            "lengths": lengths, "num_frames": num_frames, "fell": fell, "similarity": sim,
            "time_down": downs.float().mean(1), "ended_down": fell | downs[:, -ENDED_DOWN_STEPS:].all(1)}
     if record:
@@ -607,6 +615,7 @@ def text_baselines(env) -> dict:
             "random_latent_score_falls_as_zero": round(float(rand["score_falls_as_zero"].mean()), 3),
             "random_latent_fall_rate": float(rand["fell"].float().mean()),
             "random_latent_down_rate": float(rand["ended_down"].float().mean()),
+            "random_latent_score_down_as_zero": round(float(rand["score_down_as_zero"].mean()), 3),
             "random_latent_episode_hlc_steps": float(rand["lengths"].float().mean()),
             "best_clip_latent_score": round(float(scores[k]), 3),
             "best_clip": names[best_clip] if names else best_clip,
@@ -615,6 +624,7 @@ def text_baselines(env) -> dict:
             "best_clip_latent_score_all_starts_falls_as_zero": round(float(every["score_falls_as_zero"].mean()), 3),
             "best_clip_latent_fall_rate_all_starts": float(every["fell"].float().mean()),
             "best_clip_latent_down_rate_all_starts": float(every["ended_down"].float().mean()),
+            "best_clip_latent_score_all_starts_down_as_zero": round(float(every["score_down_as_zero"].mean()), 3),
             "clip_latent_fall_rate": float(fell.float().mean()),
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 
@@ -650,6 +660,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         "similarity_score_falls_as_zero_best_world": round(float(ep["score_falls_as_zero"][best]), 3),
         "best_world_fell": bool(ep["fell"][best]),
         "similarity_score_falls_as_zero": round(float(ep["score_falls_as_zero"].mean()), 3),
+        "similarity_score_down_as_zero": round(float(ep["score_down_as_zero"].mean()), 3),
         "mean_episode_length_hlc_steps": float(lengths.float().mean()),
         "fall_rate": float(ep["fell"].float().mean()),
         "down_rate": float(ep["ended_down"].float().mean()),  # fell, or lay on the ground over the last second

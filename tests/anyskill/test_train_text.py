@@ -40,7 +40,7 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     saved = json.loads((tmp_path / "out" / "scores.json").read_text())
     assert saved == scores and saved["scorer"] == "head-height stand-in"
     assert 0 < saved["similarity_score"] <= 100 and 0 < saved["mean_episode_length_hlc_steps"] <= 4
-    assert saved["fall_rate"] <= saved["down_rate"] <= 1.0 and saved["down_head_height"] == 0.4  # a fall is down too
+    assert saved["fall_rate"] <= saved["down_rate"] <= 1.0 and saved["down_head_height"] == 0.5  # a fall is down too
     states = np.load(tmp_path / "out" / "states.npz")
     assert states["body_pos"].shape[0] == 4 and states["body_pos"].shape[2:] == (15, 3)
     assert states["body_rot"].shape[2:] == (15, 4) and list(states["body_names"])[0] == "pelvis"
@@ -422,6 +422,13 @@ def test_reward_weights_reach_the_env():
                                   early_termination=True, num_envs=1, device="cpu",
                                   hlc={"w_text": 3.0, "w_latent": 0.0, "alive_bonus": None})  # fmt: skip
     assert (env.cfg_hlc.w_text, env.cfg_hlc.w_latent) == (3.0, 0.0)
+    assert env.env.cfg.min_body_height == {"head": 0.15}  # the paper's fall rule by default
+    strict, *_ = build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
+                                early_termination=True, num_envs=1, device="cpu", fall_head_height=0.5)  # fmt: skip
+    assert strict.env.cfg.min_body_height == {"head": 0.5}
+    with pytest.raises(ValueError, match="--fall-head-height"):
+        build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
+                       early_termination=True, num_envs=1, device="cpu", fall_head_height=-1.0)  # fmt: skip
     with pytest.raises(ValueError, match="unknown HLC setting.*w_txt"):
         build_text_env("raise both arms", llc=None, scorer_kind="offline", clip_checkpoint=None, reward="cosine",
                        early_termination=True, num_envs=1, device="cpu", hlc={"w_txt": 3.0})  # fmt: skip
@@ -447,8 +454,10 @@ def test_a_humanoid_lying_on_the_ground_counts_as_down_though_it_did_not_fall():
     ep = run_text_episode(env, lambda obs, step: torch.ones(2, D))
     assert not ep["fell"].any() and (ep["lengths"] == env.max_episode_length).all()
     assert ep["ended_down"].all() and ((ep["time_down"] > 0.2) & (ep["time_down"] < 0.9)).all()
+    assert (ep["score_down_as_zero"] < ep["score_falls_as_zero"]).all()  # the steps down count as 0
     early = run_text_episode(env, lambda obs, step: torch.ones(2, D), steps=2)  # the first 1/3 s: still up
     assert not early["ended_down"].any() and (early["time_down"] == 0).all()
+    torch.testing.assert_close(early["score_down_as_zero"], early["score_falls_as_zero"])
 
 
 def test_the_recorded_episode_ends_before_the_reset_state():
@@ -483,8 +492,9 @@ def test_a_run_record_reads_the_same_for_resume_and_eval_text(tmp_path):
     old = {"text": "sit down", "llc": "llc.pt", "scorer": "offline", "reward": "cosine", "early_termination": True}
     (tmp_path / "text_run.json").write_text(json.dumps(old))
     cfg = _read_text_run(tmp_path, "eval-text")
-    assert {k: cfg[k] for k in ("start", "init", "select_every", "manifold_temperature", "projection")} == {
-        "start": "rest", "init": "spread", "select_every": 0, "manifold_temperature": 0.0, "projection": False}
+    assert {k: cfg[k] for k in ("start", "init", "select_every", "manifold_temperature", "projection", "fall_head_height")} == {
+        "start": "rest", "init": "spread", "select_every": 0, "manifold_temperature": 0.0, "projection": False,
+        "fall_head_height": 0.15}
     (tmp_path / "text_run.json").write_text(json.dumps({**old, "start": "reference", "select_every": 25}))
     cfg = _read_text_run(tmp_path, "--resume")
     assert cfg["start"] == "reference" and cfg["select_every"] == 25 and cfg["text"] == "sit down"
