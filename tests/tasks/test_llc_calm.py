@@ -17,3 +17,9 @@ def test_overrides_refuse_unknown_keys_by_name(item, message):
     _, _, cfg = make_config(num_envs=4, device="cpu")
     with pytest.raises(ValueError, match=message):
         apply_overrides(cfg, [item])
+
+
+def test_the_fall_head_height_sets_the_head_threshold_only():
+    assert make_config(num_envs=4, device="cpu")[0].min_body_height == {"head": 0.15, "torso": 0.15, "pelvis": 0.1}
+    strict = make_config(num_envs=4, device="cpu", fall_head_height=0.5)[0]
+    assert strict.min_body_height == {"head": 0.5, "torso": 0.15, "pelvis": 0.1}
