@@ -175,7 +175,16 @@ def _cmd_train_text(args) -> None:
               f"the last: {run_dir / 'selection.json'}, model_best.pt")
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
+    _print_down_warning(scores)
     print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+
+
+def _print_down_warning(scores: dict) -> None:
+    """Say it in words when most evaluation worlds ended on the ground: the scores alone do not show it."""
+    if scores.get("down_rate", 0.0) >= 0.5:
+        print(f"note: {scores['down_rate']:.0%} of the {scores['num_worlds']} evaluation worlds ended on the ground (fell, "
+              f"or lay with the head under {scores['down_head_height']} m over the last second); with the shipped LLC "
+              f"most episodes do (README, 'Low-level controller')")
 
 
 _RUN_DEFAULTS = {"start": "rest", "init": "spread", "select_every": 0, "manifold_temperature": 0.0, "alive_bonus": 0.0,
@@ -328,6 +337,7 @@ def _cmd_eval_text(args) -> None:
     out = Path(args.out or run_dir / "eval")
     scores = evaluate_text_policy(runner, out, scorer_name=scorer_name, renderer=renderer)
     print(json.dumps(scores, indent=2))
+    _print_down_warning(scores)
     print(f"re-scored {ckpt} into {out}")
 
 

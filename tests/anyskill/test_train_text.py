@@ -498,3 +498,12 @@ def test_a_run_record_reads_the_same_for_resume_and_eval_text(tmp_path):
     (tmp_path / "text_run.json").write_text(json.dumps({**old, "start": "reference", "select_every": 25}))
     cfg = _read_text_run(tmp_path, "--resume")
     assert cfg["start"] == "reference" and cfg["select_every"] == 25 and cfg["text"] == "sit down"
+
+
+def test_most_worlds_on_the_ground_is_said_in_words(capsys):
+    from anyskill.cli import _print_down_warning
+
+    _print_down_warning({"down_rate": 0.25, "num_worlds": 16, "down_head_height": 0.5})
+    assert capsys.readouterr().out == ""
+    _print_down_warning({"down_rate": 0.75, "num_worlds": 16, "down_head_height": 0.5})
+    assert "75% of the 16 evaluation worlds ended on the ground" in capsys.readouterr().out
