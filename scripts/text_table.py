@@ -2,7 +2,8 @@
 
 Scores are over full-length evaluation episodes (only a fall ends one early): the mean over the
 steps alive, and in brackets the sum over the full length with the steps after a fall as 0. "Down at
-the end": the share of worlds that fell or lay on the ground (head under 0.5 m) over the last second. A run
+the end": the share of worlds that fell or lay on the ground (head under 0.5 m) over the last second;
+"steps down as 0": the full-length score with the steps on the ground (or after a fall) as 0. A run
 trained on a rewrite of its instruction (``train-text --enhance``) is scored against the instruction."""
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ def main(root: str = "runs/text_table") -> None:
                      "best_clip_latent_all_starts_falls_as_zero": b.get("best_clip_latent_score_all_starts_falls_as_zero"),
                      "random_fall_rate": b["random_latent_fall_rate"],
                      "best_clip_fall_rate_all_starts": b.get("best_clip_latent_fall_rate_all_starts"),
+                     "trained_down_as_zero": s.get("similarity_score_down_as_zero"),
+                     "random_latent_down_as_zero": b.get("random_latent_score_down_as_zero"),
+                     "best_clip_latent_all_starts_down_as_zero": b.get("best_clip_latent_score_all_starts_down_as_zero"),
+                     "time_down": s.get("time_down"), "fall_head_height": b.get("fall_head_height", 0.15),
                      "down_rate": s.get("down_rate"), "random_down_rate": b.get("random_latent_down_rate"),
                      "best_clip_down_rate_all_starts": b.get("best_clip_latent_down_rate_all_starts"),
                      "fall_rate": s["fall_rate"], "episode_hlc_steps": s["mean_episode_length_hlc_steps"],
@@ -39,8 +44,9 @@ def main(root: str = "runs/text_table") -> None:
                      "worlds": s["num_worlds"], "scorer": s["scorer"], "scene": b.get("scene")})
     print("| instruction | trained HLC | random latents | best clip latent from every start (clip) "
           "| best clip, one-world screening | fall rate: trained / random / best clip "
-          "| down at the end (fell or lying): trained / random / best clip |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+          "| down at the end (fell or lying): trained / random / best clip "
+          "| score with the steps down as 0: trained / random / best clip |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
 
     def pair(a, b):  # score over the steps alive (score with the steps after a fall as 0)
         return f"{a:.1f}" if b is None else f"{a:.1f} ({b:.1f})"
@@ -52,10 +58,12 @@ def main(root: str = "runs/text_table") -> None:
             "-" if r["best_clip_fall_rate_all_starts"] is None else f"{r['best_clip_fall_rate_all_starts']:.2f}")
         rates = [r["down_rate"], r["random_down_rate"], r["best_clip_down_rate_all_starts"]]
         downs = " / ".join("-" if v is None else f"{v:.2f}" for v in rates)  # runs from before session 16: -
+        zeros = [r["trained_down_as_zero"], r["random_latent_down_as_zero"], r["best_clip_latent_all_starts_down_as_zero"]]
+        zeros = " / ".join("-" if v is None else f"{v:.1f}" for v in zeros)
         where = f" (scene: {r['scene']})" if r["scene"] else ""
         print(f"| {r['text']}{where} | {pair(r['trained'], r['trained_falls_as_zero'])} "
               f"| {pair(r['random_latent'], r['random_latent_falls_as_zero'])} "
-              f"| {every} ({r['best_clip'].removesuffix('.npz')}) | {r['best_clip_latent']:.1f} | {falls} | {downs} |")
+              f"| {every} ({r['best_clip'].removesuffix('.npz')}) | {r['best_clip_latent']:.1f} | {falls} | {downs} | {zeros} |")
     (Path(root) / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 

@@ -360,6 +360,57 @@ class TestActivities:
         assert far.abs().max() < 1e-6  # unrelated text: below the threshold, unchanged
 
 
+class TestRefinePrototypes:
+    """The exemplar classifier that moves each posecode's mean: separates neighbours, leaves what it should alone."""
+
+    @staticmethod
+    def _toy():
+        # two posecodes whose sentences overlap in one direction and differ in another; a third, far away
+        g = torch.Generator().manual_seed(0)
+        base = torch.nn.functional.normalize(torch.randn(3, 16, generator=g), dim=-1)
+        shared, a, b = base[0], base[1], base[2]
+        emb = torch.cat([shared + 0.3 * a + 0.2 * torch.randn(8, 16, generator=g),
+                         shared - 0.3 * a + 0.2 * torch.randn(8, 16, generator=g),
+                         b + 0.2 * torch.randn(8, 16, generator=g)])
+        emb = torch.nn.functional.normalize(emb, dim=-1)
+        owner = torch.arange(3).repeat_interleave(8)
+        means = torch.nn.functional.normalize(torch.zeros(3, 16).index_add_(0, owner, emb), dim=-1)
+        return means, emb, owner
+
+    def test_zero_steps_keep_the_means_and_refining_separates_neighbours(self):
+        from anyskill.rewards.offline_scorer import refine_prototypes
+
+        means, emb, owner = self._toy()
+        names, classes = ["reaching up", "reaching down", "a person"], torch.ones(3, dtype=torch.bool)
+        assert torch.equal(refine_prototypes(means, emb, owner, names, classes, steps=0), means)
+        out = refine_prototypes(means, emb, owner, names, classes, steps=200, lr=0.02)
+        assert torch.allclose(out.norm(dim=-1), torch.ones(3), atol=1e-5)
+
+        def margin(p):  # each sentence's cosine to its own prototype minus the best other one
+            cos = emb @ p.T
+            own = cos[torch.arange(len(owner)), owner]
+            return (own - cos.masked_fill(torch.nn.functional.one_hot(owner, 3).bool(), -2).max(1).values).mean()
+
+        assert margin(out) > margin(means) + 0.01  # (0.365 -> 0.388 here)
+        out[0] = 0  # the result is a copy: the process cache is not changed through it
+        assert not torch.equal(refine_prototypes(means, emb, owner, names, classes, steps=200, lr=0.02), out)
+
+    def test_object_phrases_stay_and_a_mirror_image_is_not_competed_with(self):
+        from anyskill.rewards.offline_scorer import refine_prototypes
+
+        means, emb, owner = self._toy()
+        out = refine_prototypes(means, emb, owner, ["reaching up", "reaching down", "the ball moving"],
+                                torch.tensor([True, True, False]), steps=200, lr=0.02)  # fmt: skip
+        assert torch.equal(out[2], means[2])  # not a class of the classifier: its mean stays
+        # the two neighbours as each other's mirror image: no sentence has to beat the other, so they
+        # move (towards their sentences, away from nothing) much less apart than as rivals
+        mirrored = refine_prototypes(means, emb, owner, ["raising the left arm", "raising the right arm", "a person"],
+                                     torch.ones(3, dtype=torch.bool), steps=200, lr=0.02)  # fmt: skip
+        rivals = refine_prototypes(means, emb, owner, ["reaching up", "reaching down", "a person"],
+                                   torch.ones(3, dtype=torch.bool), steps=200, lr=0.02)  # fmt: skip
+        assert float(mirrored[0] @ mirrored[1]) > float(rivals[0] @ rivals[1]) + 0.05
+
+
 class TestExemplars:
     """The posecodes' exemplar sentences: mirrored to the other side, checked by name, kept apart from the labelled sets."""
 
@@ -406,10 +457,13 @@ class TestExemplars:
     def test_exemplars_move_the_posecode_embeddings(self):
         emb = HashingEmbedder(dim=64)
         ex = {"exemplars": {"squatting down": ["sink low on bent knees"]}}
-        with_ex, without = OfflineScorer(embedder=emb, exemplars=ex), OfflineScorer(embedder=emb, exemplars=None)
+        with_ex = OfflineScorer(embedder=emb, exemplars=ex, refine_steps=0)  # the means alone
+        without = OfflineScorer(embedder=emb, exemplars=None)  # no exemplars: nothing to refine on either
         j = with_ex.captioner.phrases.index("squatting down")
         moved = (with_ex.phrase_embeddings - without.phrase_embeddings).norm(dim=1)
         assert moved[j] > 0.05 and moved.sum() == moved[j]
+        refined = OfflineScorer(embedder=emb, exemplars=ex)  # the refinement moves the others as well
+        assert ((refined.phrase_embeddings - with_ex.phrase_embeddings).norm(dim=1) > 1e-4).sum() > 1
 
 
 @needs_minilm
@@ -535,13 +589,13 @@ class TestDevSet:
 
 
 # measured by scripts/eval_offline_scorer.py (posecode space, no prior, relevance_z 1.0, activity lexicon, the
-# posecode exemplars, the shipped calibration, which was fitted on every one of these sets): dev set top-1 0.583,
-# top-3 0.896; held-out 0.595 / 0.946; second 0.604 / 0.854; third 0.604 / 0.854; fourth 0.562 / 0.917; fifth
-# 0.458 / 0.792; sixth 0.542 / 0.875; seventh 0.396 / 0.688; eighth 0.521 / 0.750; ninth (not in the fit) 0.562 /
-# 0.833. Bounds leave a few pairs of slack.
-BOUNDS = {"devset": (0.52, 0.83), "heldout": (0.54, 0.89), "heldout2": (0.54, 0.79), "heldout3": (0.54, 0.79),
-          "heldout4": (0.50, 0.85), "heldout5": (0.39, 0.73), "heldout6": (0.48, 0.81), "heldout7": (0.33, 0.62),
-          "heldout8": (0.45, 0.69), "heldout9": (0.50, 0.77)}
+# posecode exemplars and their refinement, the shipped calibration, fitted on every set but the ninth): dev set
+# top-1 0.625, top-3 0.875; held-out 0.568 / 0.946; second 0.625 / 0.875; third 0.583 / 0.854; fourth 0.542 /
+# 0.917; fifth 0.500 / 0.833; sixth 0.562 / 0.917; seventh 0.438 / 0.708; eighth 0.542 / 0.750; ninth (not in the
+# fit) 0.583 / 0.812. Bounds leave a few pairs of slack.
+BOUNDS = {"devset": (0.56, 0.81), "heldout": (0.51, 0.89), "heldout2": (0.56, 0.81), "heldout3": (0.52, 0.79),
+          "heldout4": (0.48, 0.85), "heldout5": (0.44, 0.77), "heldout6": (0.50, 0.85), "heldout7": (0.37, 0.64),
+          "heldout8": (0.48, 0.69), "heldout9": (0.52, 0.75)}
 
 
 def test_empty_and_over_long_texts_are_refused_by_name():
