@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-
 from typing import Mapping
 
 __all__ = ["read_json_entry", "write_json_atomic"]

@@ -282,6 +282,8 @@ def _add_init_arg(p) -> None:
 
 
 def _add_fall_arg(p) -> None:
+    """``--fall-head-height`` of train-text, text-baselines and train-llc (0.15: ``anyskill.envs.FALL_HEAD_HEIGHT``,
+    spelt out so the command line stays free of torch and Warp until a command runs)."""
     p.add_argument("--fall-head-height", type=float, default=0.15,
                    help="[m] a world whose head is lower has fallen and is reset (0.15: the paper's rule; 0.5, "
                         "anyskill.envs.DOWN_HEAD_HEIGHT, also resets one lying on its side)")
@@ -650,8 +652,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--save-interval", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--fall-head-height", type=float, default=0.15,
-                   help="[m] an episode ends when the head is lower (0.5 also ends one lying on its side)")
+    _add_fall_arg(p)
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a training config key, e.g. --set algorithm.learning_rate=1e-4 (repeatable; "
                         "a resumed run reuses its own)")

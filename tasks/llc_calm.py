@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import math
 
-from anyskill.envs import EnvConfig
+from anyskill.envs import FALL_HEAD_HEIGHT, EnvConfig
 from anyskill.sim import SimConfig
 
 __all__ = ["make_config"]
 
 
 def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 0,
-                fall_head_height: float = 0.15) -> tuple[EnvConfig, dict, dict]:  # fmt: skip
+                fall_head_height: float = FALL_HEAD_HEIGHT) -> tuple[EnvConfig, dict, dict]:  # fmt: skip
     """(env_cfg, latent_cfg, train_cfg) for ``num_envs`` worlds; ``fall_head_height``: the head height under
     which an episode ends as a fall (``anyskill.envs.DOWN_HEAD_HEIGHT``, 0.5 m, also ends a humanoid that
     lies on its side: at 0.15 m it collects style reward lying there, and the LLC learns to)."""

@@ -28,7 +28,10 @@ from ..kernels import observations as obs_kernels
 from ..kernels import pd_control, resets, termination
 from ..sim import HumanoidSim, PDMode, SimConfig
 
-__all__ = ["DOWN_HEAD_HEIGHT", "EnvConfig", "HumanoidEnv"]
+__all__ = ["DOWN_HEAD_HEIGHT", "FALL_HEAD_HEIGHT", "EnvConfig", "HumanoidEnv"]
+
+FALL_HEAD_HEIGHT = 0.15
+"""[m] The paper's fall rule: a world whose head is lower has fallen and is reset (``min_body_height``)."""
 
 DOWN_HEAD_HEIGHT = 0.5
 """[m] A humanoid whose head is lower than this is *down*: lying, collapsed or crawling on the ground.
@@ -44,7 +47,7 @@ class EnvConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     episode_length: int = 300  # control steps (10 s at 30 Hz), then a time-out
     key_bodies: tuple[str, ...] = ("right_hand", "left_hand", "right_foot", "left_foot")  # observed relative to the root
-    min_body_height: dict[str, float] = field(default_factory=lambda: {"head": 0.15})  # a body below its height = a fall
+    min_body_height: dict[str, float] = field(default_factory=lambda: {"head": FALL_HEAD_HEIGHT})  # a body below its height = a fall
     termination_min_steps: int = 2  # falls count from this episode step on
     max_joint_speed: float = 200.0  # [rad/s] faster = diverged (reset and counted)
     max_root_distance: float = 1000.0  # [m] farther = diverged

@@ -47,17 +47,17 @@ within ~1.5 s under 98% of the clip latents (README)."""
 
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
                     early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference",
-                    hlc: dict | None = None, scene: str | None = None, fall_head_height: float = 0.15):
+                    hlc: dict | None = None, scene: str | None = None, fall_head_height: float | None = None):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
     ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
     the renderer, the scorer and the reward; ``hlc`` sets :class:`HLCConfig` fields (``w_text``,
     ``w_latent``, ``alive_bonus``, ...; None values keep the defaults). ``scene``: a shipped scene's
     name or a scene USD (:func:`anyskill.scene.load_scene`): its object joins every world, the camera
     aims at it, the HLC observes it and the offline scorer gets its object phrases. ``fall_head_height``: a
-    world whose head is lower has fallen and is reset (0.15 m, the paper's rule)."""
+    world whose head is lower has fallen and is reset (default ``FALL_HEAD_HEIGHT``, 0.15 m, the paper's rule)."""
     import warp as wp
 
-    from ..envs import EnvConfig, HLCEnv, HumanoidEnv
+    from ..envs import FALL_HEAD_HEIGHT, EnvConfig, HLCEnv, HumanoidEnv
     from ..paths import REPO_ROOT
     from ..render import BatchRenderer
     from ..rewards.select import build_scorer
@@ -68,6 +68,8 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
 
     if start not in START_MODES:
         raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+    if fall_head_height is None:
+        fall_head_height = FALL_HEAD_HEIGHT
     if not 0.0 <= fall_head_height < 2.0:
         raise ValueError(f"fall_head_height (--fall-head-height) must be in [0, 2) m, got {fall_head_height}")
     scene_spec = load_scene(scene) if scene else None

@@ -480,9 +480,9 @@ class OfflineScorer:
         emb = self.embedder.encode(flat).float().cpu()
         sums = torch.zeros(len(texts), emb.shape[1]).index_add_(0, owner, emb)
         means = torch.nn.functional.normalize(sums, dim=-1)  # (P, E)
+        object_mask = getattr(self.captioner, "object_mask", torch.zeros(len(texts), dtype=torch.bool))  # (P,)
         if exemplars is not None and refine_steps:
-            pose = ~getattr(self.captioner, "object_mask", torch.zeros(len(texts), dtype=torch.bool))
-            means = refine_prototypes(means, emb, owner, self.captioner.phrases, pose, steps=refine_steps)
+            means = refine_prototypes(means, emb, owner, self.captioner.phrases, ~object_mask, steps=refine_steps)
         self.phrase_embeddings = means.to(self.device)  # (P, E)
         self.base_weights = self.captioner.weights.to(self.device)  # (P,) the captioner's hand-set weights
         self.phrase_weights = self.base_weights.clone()  # (P,) after calibration
@@ -495,7 +495,7 @@ class OfflineScorer:
         self._vertical_masks = {d: torch.tensor([x != o for x in self.captioner.verticals], device=self.device)
                                 for d, o in (("up", "down"), ("down", "up"))}  # fmt: skip
         self.prior = torch.zeros(len(texts), device=self.device)  # (P,)
-        self.object_mask = getattr(self.captioner, "object_mask", torch.zeros(len(texts), dtype=torch.bool)).to(self.device)
+        self.object_mask = object_mask.to(self.device)
         noun = getattr(self.captioner, "noun", None)
         self.noun_embedding = (torch.nn.functional.normalize(self.embedder.encode([f"the {noun}"]).float(), dim=-1)[0]
                                .to(self.device) if noun else None)  # fmt: skip
