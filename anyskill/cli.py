@@ -457,6 +457,11 @@ def _cmd_train_llc(args) -> None:
     from .overrides import apply_overrides
     from .tasks.llc_calm import make_config
 
+    if args.resume and args.init_from:
+        raise SystemExit("train-llc: --init-from starts a new run from an exported LLC; --resume continues this run's own "
+                         "checkpoint: give one of them")
+    if args.init_from and not Path(args.init_from).is_file():
+        raise SystemExit(f"train-llc: --init-from {args.init_from}: no such file (an exported LLC, e.g. models/llc_default.pt)")
     device = resolve_device(args.device)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
@@ -474,7 +479,7 @@ def _cmd_train_llc(args) -> None:
     train_cfg["overrides"] = apply_overrides(train_cfg, overrides or [])
     motion_lib = MotionLib(device=device)
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
-                       resume=args.resume, max_seconds=_seconds(args.max_minutes))
+                       resume=args.resume, max_seconds=_seconds(args.max_minutes), init_from=args.init_from)
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
 
 
@@ -649,6 +654,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int, default=1000)
     p.add_argument("--run-dir", default="runs/llc")
     p.add_argument("--resume", action="store_true", help="continue from the newest model_*.pt in --run-dir")
+    p.add_argument("--init-from", default=None, metavar="LLC",
+                   help="start a new run from an exported LLC's policy and encoder (e.g. models/llc_default.pt; "
+                        "critic and discriminator start fresh)")
     p.add_argument("--save-interval", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)

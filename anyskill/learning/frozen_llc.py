@@ -20,7 +20,7 @@ from rsl_rl.models import MLPModel
 
 from .networks import FeatureNormalizer, MotionEncoder
 
-__all__ = ["export_llc", "FrozenLLC"]
+__all__ = ["export_llc", "FrozenLLC", "warm_start_from_export"]
 
 FORMAT = "anyskill-llc-1"
 
@@ -107,3 +107,28 @@ class FrozenLLC:
     def act(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         x = TensorDict({"policy": torch.cat([obs, z], dim=-1)}, batch_size=[obs.shape[0]])
         return self.policy(x)
+
+
+@torch.no_grad()
+def warm_start_from_export(runner, path: str | Path) -> None:
+    """Load an exported LLC's policy (weights and observation normaliser) and motion encoder into a fresh CALM
+    runner, so that training goes on from it (``train-llc --init-from``: e.g. the shipped LLC under a stricter fall
+    rule) instead of from scratch. An export holds no critic and no discriminator: both start fresh, the critic
+    with the policy's observation normaliser (they read the same observations)."""
+    alg, env = runner.alg, runner.env
+    llc = FrozenLLC(path, device="cpu")
+    llc.check_env(env.env)
+    if llc.latent_dim != env.latent_dim:
+        raise ValueError(f"{llc.path}: LLC latents have {llc.latent_dim} dimensions, this run's {env.latent_dim}")
+    for name, ours, theirs in (("actor", alg.actor, llc.policy), ("encoder", alg.encoder, llc.encoder)):
+        want, have = ours.state_dict(), theirs.state_dict()
+        for key in want.keys() | have.keys():
+            if key not in want or key not in have or want[key].shape != have[key].shape:
+                shape = lambda d: tuple(d[key].shape) if key in d else "missing"  # noqa: E731
+                raise ValueError(f"{llc.path}: {name} {key} is {shape(have)} there, {shape(want)} in this run's config "
+                                 f"(hidden dims, encoder window or observations differ)")
+        ours.load_state_dict(have)
+    norm = alg.actor.obs_normalizer.state_dict()
+    critic_norm = alg.critic.obs_normalizer
+    if norm and {k: v.shape for k, v in critic_norm.state_dict().items()} == {k: v.shape for k, v in norm.items()}:
+        critic_norm.load_state_dict(norm)

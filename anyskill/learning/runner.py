@@ -9,6 +9,7 @@ in a folder that holds an earlier one moves that one aside (:func:`set_aside_pre
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from dataclasses import asdict
@@ -60,11 +61,14 @@ def set_aside_previous_run(run_dir: str | Path) -> Path | None:
 
 
 def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *, iterations: int, motion_lib,
-              resume: bool = False, progress: bool = True, max_seconds: float | None = None) -> AtomicRunner:
+              resume: bool = False, progress: bool = True, max_seconds: float | None = None,
+              init_from: str | Path | None = None) -> AtomicRunner:
     """Train (or resume) the CALM low-level controller in ``run_dir``; returns the runner.
 
     ``max_seconds`` stops the run cleanly (checkpoint written, logs flushed) once that much wall
     time has passed, so a long training can be split over calls of limited length with ``resume``.
+    ``init_from``: an exported LLC (``export-llc``, e.g. ``models/llc_default.pt``) whose policy and encoder a new
+    run starts from (:func:`~.frozen_llc.warm_start_from_export`); not with ``resume``.
     """
     import time
 
@@ -73,8 +77,16 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
 
     from ..envs import HumanoidEnv, LatentEnv
 
+    if resume and init_from is not None:
+        raise ValueError("init_from (--init-from) starts a new run: it cannot be combined with resume (--resume)")
+    if init_from is not None and not Path(init_from).is_file():
+        raise FileNotFoundError(f"--init-from: exported LLC {init_from} does not exist")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if resume and (run_dir / "config.json").is_file():  # a resumed run keeps the record of where it started
+        init_record = json.loads((run_dir / "config.json").read_text()).get("init_from")
+    else:
+        init_record = None if init_from is None else str(init_from)
     torch.set_float32_matmul_precision("high")  # TF32 matmuls for the [1024, 1024, 512] MLPs on GPUs that have them
     env = LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg)
     runner = AtomicRunner(env, train_cfg, log_dir=str(run_dir), device=env.device)
@@ -82,6 +94,11 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     ckpt = latest_checkpoint(run_dir) if resume else None
     if resume and ckpt is None:
         raise FileNotFoundError(f"--resume: no model_*.pt in {run_dir}")
+    if init_from is not None:
+        from .frozen_llc import warm_start_from_export
+
+        warm_start_from_export(runner, init_from)
+        print(f"policy and encoder from {init_from}; critic and discriminator start fresh")
     if ckpt is not None:
         runner.load(str(ckpt), map_location=env.device)
         runner.current_learning_iteration += 1
@@ -89,6 +106,8 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     main_rank = runner.gpu_global_rank == 0  # with torchrun, only rank 0 writes configs, logs and checkpoints
     if main_rank:
         config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg}
+        if init_record is not None:
+            config["init_from"] = init_record
         write_json_atomic(config, run_dir / "config.json", default=str)
     bar = tqdm(total=iterations, desc="train-llc", unit="it", disable=not (progress and main_rank))
     runner.alg.progress = bar

@@ -202,6 +202,60 @@ class TestTinyTraining:
         with pytest.raises(ValueError, match="clips"):
             frozen_llc_runner(path, env_cfg, latent_cfg, MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz"]))
 
+    def test_a_new_run_starts_from_an_exported_llc(self, motion_lib, tmp_path):
+        import json
+
+        from anyskill.learning import AtomicRunner, train_llc
+        from anyskill.learning.frozen_llc import FrozenLLC, export_llc, warm_start_from_export
+        from anyskill.tasks.llc_calm import make_config
+
+        def tiny(hidden=32):
+            env_cfg, latent_cfg, train_cfg = make_config(num_envs=2, device="cpu")
+            train_cfg["num_steps_per_env"] = 4
+            for part in ("actor", "critic"):
+                train_cfg[part]["hidden_dims"] = [hidden]
+            train_cfg["algorithm"].update(encoder_hidden_dims=[16], discriminator_hidden_dims=[16], discriminator_batch_size=8,
+                                          discriminator_updates=1, policy_window_buffer=16)
+            return env_cfg, latent_cfg, train_cfg
+
+        def fresh_runner(cfgs):
+            env_cfg, latent_cfg, train_cfg = cfgs
+            return AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None,
+                                device="cpu")
+
+        source = fresh_runner(tiny())
+        with torch.no_grad():
+            for p in source.alg.get_policy().parameters():
+                p.add_(0.1 * torch.randn_like(p))
+            norm = source.alg.actor.obs_normalizer
+            norm.train()
+            norm.update(3.0 + 2.0 * torch.randn(8, norm._mean.shape[-1]))  # statistics a run would have gathered
+        path = export_llc(source, tmp_path / "llc.pt")
+        target = fresh_runner(tiny())
+        obs = target.env.get_observations()
+        windows = torch.randn(3, target.alg.encoder.window, target.env.env.num_obs)
+        llc = FrozenLLC(path)
+        with torch.no_grad():
+            want_actions = llc.act(obs["policy"][:, : llc.num_obs], obs["policy"][:, llc.num_obs :])
+            want_z = llc.encoder(windows)
+            assert not torch.allclose(target.get_inference_policy()(obs), want_actions, atol=1e-3)
+        warm_start_from_export(target, path)
+        with torch.no_grad():
+            torch.testing.assert_close(target.get_inference_policy()(obs), want_actions)
+            torch.testing.assert_close(target.alg.encoder(windows), want_z)
+        a_norm, c_norm = target.alg.actor.obs_normalizer, target.alg.critic.obs_normalizer
+        torch.testing.assert_close(c_norm._mean, a_norm._mean)
+        assert int(c_norm.count) == int(a_norm.count) > 0
+        with pytest.raises(ValueError, match="actor mlp"):
+            warm_start_from_export(fresh_runner(tiny(hidden=24)), path)
+
+        run = tmp_path / "run"
+        runner = train_llc(*tiny(), run, iterations=1, motion_lib=motion_lib, progress=False, init_from=path)
+        assert runner.current_learning_iteration == 0 and (run / "model_0.pt").is_file()
+        assert json.loads((run / "config.json").read_text())["init_from"] == str(path)
+        with pytest.raises(ValueError, match="resume"):
+            train_llc(*tiny(), run, iterations=1, motion_lib=motion_lib, progress=False, init_from=path, resume=True)
+
     def test_ctrl_c_saves_the_last_finished_update_and_resume_takes_it_up(self, motion_lib, tmp_path, monkeypatch):
         from anyskill.learning import CALM, latest_checkpoint, train_llc
         from anyskill.tasks.llc_calm import make_config
