@@ -151,6 +151,11 @@ class HumanoidEnv(VecEnv):
             raise ValueError(f"this humanoid has no body named 'head' ({self.spec.body_names})")
         return self.body_pos_t[:, self.head_index, 2]
 
+    @property
+    def down_t(self) -> torch.Tensor:
+        """(N,) bool: the world is *down* now, its head under :data:`DOWN_HEAD_HEIGHT`."""
+        return self.head_height_t < DOWN_HEAD_HEIGHT
+
     def _build_motion_table(self) -> list:
         """The motion frames as Warp arrays, in ``kernels.resets.reset_worlds`` argument order."""
         dev, d = self.wp_device, self.num_actions

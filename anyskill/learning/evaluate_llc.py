@@ -71,8 +71,6 @@ def frozen_llc_runner(path: str | Path, env_cfg, latent_cfg: dict, motion_lib):
 def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None):
     """Run the policy with ``latents`` held fixed; returns (features (steps, N, F), body_pos (steps, N, B, 3), fell (N,),
     ended_down (N,): fell, or the head under :data:`~anyskill.envs.DOWN_HEAD_HEIGHT` over the episode's last second)."""
-    from ..envs import DOWN_HEAD_HEIGHT
-
     env, base = runner.env, runner.env.env
     policy = runner.get_inference_policy(device=env.device)
     n = env.num_envs
@@ -94,8 +92,7 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
             bodies.append(base.body_pos_t.clone())
             fell |= base.terminated_t & ~finished
             live = ~finished & ~dones  # a world finished in this step was reset: its state is the next episode's
-            down = base.head_height_t < DOWN_HEAD_HEIGHT
-            down_steps = torch.where(live, torch.where(down, down_steps + 1, torch.zeros_like(down_steps)), down_steps)
+            down_steps = torch.where(live, torch.where(base.down_t, down_steps + 1, torch.zeros_like(down_steps)), down_steps)
             finished |= dones
             env.latents.copy_(latents)  # keep the commanded latent after resets too
     ended_down = fell | (down_steps >= int(round(base.cfg.sim.control_hz)))

@@ -550,8 +550,6 @@ ENDED_DOWN_STEPS = 6
 
 
 def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: int = 0) -> dict:
-    from ..envs import DOWN_HEAD_HEIGHT
-
     env.env.restart_reset_sampling(starts)  # every policy scored from the same starts
     obs = env.reset()
     env.recorder = [env.body_poses()] if record else None
@@ -559,7 +557,7 @@ def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: 
     lengths = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
     num_frames = torch.ones_like(lengths)  # recorded frames of the episode: the start, then each LLC step's
     fell = torch.zeros_like(alive)
-    down = env.env.head_height_t < DOWN_HEAD_HEIGHT
+    down = env.env.down_t
     downs = []  # (N,) per HLC step: down or fallen; a world that timed out keeps its last state's
     length = int(env.max_episode_length) if steps is None else min(int(steps), int(env.max_episode_length))
     for step in range(length):
@@ -568,7 +566,7 @@ def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: 
         lengths += alive.long()
         num_frames += alive.long() * extras["llc_steps_in_episode"]
         fell |= extras["fell"] & alive  # during any of the step's LLC steps
-        down = torch.where(alive & ~done, env.env.head_height_t < DOWN_HEAD_HEIGHT, down) | fell
+        down = torch.where(alive & ~done, env.env.down_t, down) | fell
         downs.append(down.clone())
         alive &= ~done
         if not alive.any():
