@@ -58,9 +58,10 @@ class CollectingScorer:
     def add(self, obs: Tensor, feats: Tensor) -> None:
         """Keep (observation, unit feature) pairs, overwriting the oldest when full."""
         obs = obs.detach()
-        if self.obs is None:
-            self.obs = torch.zeros(self.capacity, obs.shape[1], device=obs.device)
-            self.features = torch.zeros(self.capacity, feats.shape[1], device=obs.device)
+        if self.obs is None:  # first called in rsl-rl's inference-mode rollout: buffers made there could not be
+            with torch.inference_mode(False):  # written outside it (the policy selection's reset, under no_grad)
+                self.obs = torch.zeros(self.capacity, obs.shape[1], device=obs.device)
+                self.features = torch.zeros(self.capacity, feats.shape[1], device=obs.device)
         idx = (self.count + torch.arange(obs.shape[0], device=obs.device)) % self.capacity
         self.obs[idx] = obs
         self.features[idx] = F.normalize(feats.detach().float(), dim=-1)

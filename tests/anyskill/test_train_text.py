@@ -121,6 +121,16 @@ def test_resume_continues_the_iterations_the_selection_and_the_logs(tmp_path):
     assert sorted(_logged_iterations(run)) == [0, 1, 2, 3, 4]  # each iteration logged once, numbered on
 
 
+def test_the_policy_selection_runs_beside_the_projection(tmp_path):
+    # the selection resets the env outside rsl-rl's inference mode, which the projection's collector must survive
+    run = tmp_path / "run"
+    train_text(_stand_in_env(2, episode_length=10), _tiny_cfg(2, save_interval=100, hidden=8), run, iterations=6,
+               progress=False, select_every=3, projection_warmup=1, projection_check_every=1, projection_refit_every=2)  # fmt: skip
+    sel = json.loads((run / "selection.json").read_text())
+    assert [h["iteration"] for h in sel["history"]] == [0, 3, 6]
+    assert (run / "projection.pt").is_file()
+
+
 def test_resume_loads_the_checkpoint_exactly(tmp_path):
     run, cfg = tmp_path / "run", _tiny_cfg(2, save_interval=100, hidden=8)
     train_text(_stand_in_env(2), cfg, run, iterations=2, progress=False)
