@@ -144,7 +144,7 @@ def _cmd_train_text(args) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
-    run_cfg = {"text": env.text, "llc": str(llc_path.resolve()), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
+    run_cfg = {"text": env.text, "llc": _llc_record(llc_path), "scorer": args.scorer, "clip_checkpoint": args.clip_checkpoint,
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
@@ -209,6 +209,31 @@ def _read_text_run(run_dir: Path, why: str) -> dict:
     return {**_RUN_DEFAULTS, **cfg}
 
 
+def _llc_record(path: Path) -> str:
+    """How text_run.json names the LLC: relative to the checkout when it lies inside it (``models/llc_default.pt``),
+    so that the run still finds it from another checkout (a run trained on a GPU machine, re-scored here)."""
+    from .paths import REPO_ROOT
+
+    path = path.resolve()
+    return path.relative_to(REPO_ROOT).as_posix() if path.is_relative_to(REPO_ROOT) else str(path)
+
+
+def _llc_from_record(record: str | None) -> str | None:
+    """The LLC path a run recorded (:func:`_llc_record`), for this checkout; an absolute path that is gone and ends
+    in the shipped LLC's path (recorded by an earlier version) becomes this checkout's shipped LLC."""
+    from .learning.train_text import DEFAULT_LLC
+    from .paths import REPO_ROOT
+
+    if not record:
+        return record
+    path = Path(record)
+    if not path.is_absolute():
+        return str(REPO_ROOT / path)
+    if not path.exists() and path.as_posix().endswith("/" + DEFAULT_LLC):
+        return str(REPO_ROOT / DEFAULT_LLC)
+    return record
+
+
 def _take_run_settings(args, run_dir: Path) -> None:
     """``train-text --resume``: the run's own settings from its ``text_run.json`` replace the command's (all but
     --iterations, --max-minutes, --device and --num-envs), so the checkpoint continues with what it was trained on."""
@@ -220,6 +245,7 @@ def _take_run_settings(args, run_dir: Path) -> None:
     for key in ("llc", "scorer", "clip_checkpoint", "reward", "projection", "start", "init", "select_every",
                 "fall_head_height", *_HLC_ARGS):  # fmt: skip
         setattr(args, key, cfg.get(key, getattr(args, key)))  # HLC weights a run did not record: the defaults
+    args.llc = _llc_from_record(args.llc)
     args.no_early_termination = not cfg["early_termination"]
     args.set, args.scene = cfg["overrides"], _run_scene(cfg)
     args.num_envs = args.num_envs or cfg.get("num_envs")
@@ -328,8 +354,9 @@ def _cmd_eval_text(args) -> None:
     if ckpt is None:
         raise FileNotFoundError(f"no model_*.pt in {run_dir}")
     env, renderer, scorer_name, _ = build_text_env(
-        args.text or cfg["text"], llc=cfg["llc"], scorer_kind=args.scorer or cfg["scorer"], clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"],
-        reward=cfg["reward"], early_termination=cfg["early_termination"], num_envs=args.num_envs, device=args.device,
+        args.text or cfg["text"], llc=args.llc or _llc_from_record(cfg["llc"]), scorer_kind=args.scorer or cfg["scorer"],
+        clip_checkpoint=args.clip_checkpoint or cfg["clip_checkpoint"], reward=cfg["reward"],
+        early_termination=cfg["early_termination"], num_envs=args.num_envs or cfg.get("num_envs"), device=args.device,
         start=cfg["start"], hlc={k: cfg[k] for k in _HLC_ARGS if k in cfg}, scene=_run_scene(cfg),
         fall_head_height=cfg["fall_head_height"])
     train_cfg = make_hlc_train_cfg()
@@ -594,7 +621,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--scorer", default=None, choices=("auto", "clip", "offline"), help="default: the run's")
     p.add_argument("--text", default=None, help="score against this instruction instead of the one the run was trained on")
     p.add_argument("--clip-checkpoint", default=None)
-    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--llc", default=None, help="default: the run's (the exported LLC it was trained on)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="default: the run's (world w starts from the same state only with the same number of worlds)")
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None, help="default: RUN/eval")
     p.set_defaults(func=_cmd_eval_text)

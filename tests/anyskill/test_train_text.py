@@ -510,6 +510,20 @@ def test_a_run_record_reads_the_same_for_resume_and_eval_text(tmp_path):
     assert cfg["start"] == "reference" and cfg["select_every"] == 25 and cfg["text"] == "sit down"
 
 
+def test_a_run_names_its_llc_so_that_another_checkout_finds_it(tmp_path):
+    from anyskill.cli import _llc_from_record, _llc_record
+    from anyskill.paths import REPO_ROOT
+
+    shipped = REPO_ROOT / "models" / "llc_default.pt"
+    assert _llc_record(shipped) == "models/llc_default.pt"  # inside the checkout: relative to it
+    assert _llc_from_record("models/llc_default.pt") == str(shipped)
+    outside = tmp_path / "llc.pt"
+    assert _llc_record(outside) == str(outside.resolve()) and _llc_from_record(str(outside)) == str(outside)
+    # an absolute path from another machine's checkout (what earlier versions recorded)
+    assert _llc_from_record("/elsewhere/repo/models/llc_default.pt") == str(shipped)
+    assert _llc_from_record("/elsewhere/mine.pt") == "/elsewhere/mine.pt"  # left for build_text_env to refuse by name
+
+
 def test_most_worlds_on_the_ground_is_said_in_words(capsys):
     from anyskill.cli import _print_down_warning
 
