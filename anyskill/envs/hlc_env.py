@@ -155,7 +155,7 @@ class HLCEnv(VecEnv):
         self.drop_count.zero_()
         self.similarity.copy_(self._similarity()[1])
         self._drop_baseline.copy_(self.similarity)
-        self.text_reward.reset(torch.arange(self.num_envs, device=self.device))
+        self.text_reward.reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self.get_observations()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
@@ -176,7 +176,7 @@ class HLCEnv(VecEnv):
             done |= d
         timeout &= done
         feats, sim = self._similarity()
-        self.text_reward.reset(done.nonzero(as_tuple=False).flatten())
+        self.text_reward.reset(done)
         r_text = self.text_reward(feats, self.text_features[0], root_lin_vel=wp.to_torch(self.env.root_lin_vel))
         # a world that finished during these steps has been reset: its features are of the new first
         # state, not of what the policy did, so its text reward is withheld for this step
@@ -186,24 +186,25 @@ class HLCEnv(VecEnv):
         dropped = (sim < self._drop_baseline) & ~done
         self.drop_count.copy_(torch.where(dropped, self.drop_count + 1, torch.zeros_like(self.drop_count)))
         self._episode_length += 1
-        if c.early_termination:
+        cut = None
+        if c.early_termination:  # masks, not index lists: no host sync per step on a GPU
             hit = self.drop_count >= c.drop_patience
-            self.drop_count[hit] = 0
+            self.drop_count.masked_fill_(hit, 0)
             coin = torch.rand(self.num_envs, device=self.device, generator=self.generator) < c.drop_reset_prob
-            cut = (hit & coin).nonzero(as_tuple=False).flatten()
-            if cut.numel():
-                self.env.reset(cut)
-                done[cut] = True
-        self._episode_length[done] = 0
-        self.drop_count[done] = 0
+            cut = hit & coin
+            self.env.reset(cut)
+            self.text_reward.reset(cut)
+            done |= cut
+        self._episode_length.masked_fill_(done, 0)
+        self.drop_count.masked_fill_(done, 0)
         self.similarity.copy_(sim)
         # scoring the cut worlds' new starts would render and encode every world again (with 1024 worlds
         # some are cut nearly every step): their first step compares with nothing, so cannot drop
         self._drop_baseline.copy_(sim)
-        if c.early_termination and cut.numel():
-            self._drop_baseline[cut] = float("-inf")
+        if cut is not None:
+            self._drop_baseline.masked_fill_(cut, float("-inf"))
         extras = {"time_outs": timeout, "fell": fell, "llc_steps_in_episode": in_episode, "log": {"/similarity": sim.mean(), "/reward_text": (c.w_text * r_text).mean()}}
         drift = getattr(self.scorer, "drift_cosine", None)
         if drift is not None:  # the state projection's agreement with the real scorer, when it was last checked
-            extras["log"]["/projection_drift_cosine"] = torch.tensor(drift, device=self.device)
+            extras["log"]["/projection_drift_cosine"] = drift
         return self.get_observations(), reward, done, extras

@@ -273,10 +273,13 @@ class HumanoidEnv(VecEnv):
 
     # ----------------------------------------------------------------------------- resets
     def reset(self, world_ids: torch.Tensor | None = None) -> TensorDict:
-        """Reset ``world_ids`` (all when None) the way finished worlds are: motion frames or the rest pose."""
+        """Reset ``world_ids`` (all when None; indices, or a (N,) bool mask, which needs no host sync on a GPU)
+        the way finished worlds are: motion frames or the rest pose."""
         self.force_reset_t.zero_()
         if world_ids is None:
             self.force_reset_t.fill_(True)
+        elif world_ids.dtype == torch.bool:
+            self.force_reset_t.copy_(world_ids)
         else:
             self.force_reset_t[world_ids.to(self.device)] = True
         self._reset_finished(use_done_flags=False)

@@ -2,7 +2,7 @@
 
 Every variant maps agent features (N, D) and one text feature (D,) (both from the same model:
 CLIP or the offline scorer) to a reward per world (N,). Stateful variants keep per-world
-history and forget it for reset worlds (``reset(ids)``).
+history and forget it for reset worlds (``reset(mask)``, a (N,) bool mask).
 
 - ``cosine`` (ours): cos(f_agent, f_text);
 - ``projection`` (VLM-RMs, Rocamonde et al. 2023): 1 - 1/2 ||(a P + (1 - a) I)(f_agent - f_text)||^2 with P the
@@ -31,7 +31,7 @@ class Cosine:
     def __call__(self, agent: Tensor, text: Tensor, *, root_lin_vel: Tensor | None = None) -> Tensor:
         return _cos(agent, text)
 
-    def reset(self, ids: Tensor) -> None:
+    def reset(self, mask: Tensor) -> None:
         pass
 
 
@@ -79,10 +79,10 @@ class AvgPool(Cosine):
         mean = self.history.sum(1) / self.count[:, None]
         return _cos(mean, text)
 
-    def reset(self, ids: Tensor) -> None:
+    def reset(self, mask: Tensor) -> None:
         if self.history is not None:
-            self.history[ids] = 0.0
-            self.count[ids] = 0
+            self.history.masked_fill_(mask[:, None, None], 0.0)
+            self.count.masked_fill_(mask, 0)
 
 
 class VelocityBonus(Cosine):

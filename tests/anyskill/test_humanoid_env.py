@@ -95,6 +95,20 @@ class TestStepping:
         assert torch.isfinite(obs["policy"]).all()
         assert env.divergence_total() == before + 1
 
+    def test_a_reset_by_mask_resets_only_the_masked_worlds(self, env):
+        env.reset()
+        for _ in range(3):
+            env.step(torch.zeros(N, env.num_actions))
+        before, steps = env.body_pos_t.clone(), env.episode_length_buf.clone()
+        mask = torch.zeros(N, dtype=torch.bool)
+        mask[[2, 5]] = True
+        env.reset(mask)
+        assert (env.episode_length_buf[mask] == 0).all() and torch.equal(env.episode_length_buf[~mask], steps[~mask])
+        torch.testing.assert_close(env.body_pos_t[~mask], before[~mask])
+        assert not torch.allclose(env.body_pos_t[mask], before[mask])
+        env.reset(torch.zeros(N, dtype=torch.bool))  # nobody: nothing moves
+        torch.testing.assert_close(env.body_pos_t[~mask], before[~mask])
+
     def test_implicit_pd_is_stable_under_random_actions(self):
         env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=4, device="cpu", pd_mode=PDMode.IMPLICIT), reset_mode="default"))
         gen = torch.Generator().manual_seed(3)

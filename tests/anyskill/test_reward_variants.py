@@ -40,8 +40,12 @@ class TestVariants:
         assert reward(a, TEXT).item() == pytest.approx(1.0)
         assert reward(b, TEXT).item() == pytest.approx(math.sqrt(0.5))  # mean of a and b
         assert reward(b, TEXT).item() == pytest.approx(0.0)  # a left the window
-        reward.reset(torch.tensor([0]))
+        reward.reset(torch.tensor([True]))
         assert reward(a, TEXT).item() == pytest.approx(1.0)
+        two = make_text_reward("avgpool", window=2)  # a reset forgets only the masked worlds
+        two(torch.cat([b, b]), TEXT)
+        two.reset(torch.tensor([True, False]))
+        torch.testing.assert_close(two(torch.cat([a, a]), TEXT), torch.tensor([1.0, math.sqrt(0.5)]))
 
     def test_avgpool_started_in_inference_mode_resets_outside_it(self):
         # rsl-rl's rollout runs under inference_mode, train-text's evaluation resets under no_grad
@@ -50,7 +54,7 @@ class TestVariants:
         with torch.inference_mode():
             reward(a, TEXT)
         with torch.no_grad():
-            reward.reset(torch.tensor([0]))
+            reward.reset(torch.tensor([True]))
             assert reward(a, TEXT).item() == pytest.approx(1.0)
 
     def test_velocity_bonus_caps_at_the_reference_speed(self):
