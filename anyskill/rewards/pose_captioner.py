@@ -70,16 +70,14 @@ def pose_quantities(body_pos: Tensor, root_lin_vel: Tensor | None = None, root_a
         cc, ss = c.view(shape), s.view(shape)
         return torch.stack((cc * v[..., 0] + ss * v[..., 1], -ss * v[..., 0] + cc * v[..., 1], v[..., 2]), dim=-1)
 
-    origin = p[:, idx["pelvis"]] * torch.tensor([1.0, 1.0, 0.0], dtype=p.dtype, device=p.device)
+    origin = torch.nn.functional.pad(p[:, idx["pelvis"], :2], (0, 1))  # the pelvis on the floor (no host-built tensor)
     pos = to_heading(p - origin[:, None])
     up = pos[:, idx["head"]] - pos[:, idx["pelvis"]]
     lean_forward = torch.atan2(up[:, 0], up[:, 2])
     lean_left = torch.asin((up[:, 1] / up.norm(dim=-1).clamp_min(1e-8)).clamp(-1.0, 1.0))  # out of the sagittal plane
     tilt = torch.acos((up[:, 2] / up.norm(dim=-1).clamp_min(1e-8)).clamp(-1.0, 1.0))
-    g = lambda names: [idx[n] for n in names]  # noqa: E731
-    ua, la = g(("right_upper_arm", "left_upper_arm")), g(("right_lower_arm", "left_lower_arm"))
-    hd = g(("right_hand", "left_hand"))
-    th, sh, ft = g(("right_thigh", "left_thigh")), g(("right_shin", "left_shin")), g(("right_foot", "left_foot"))
+    g = lambda part: torch.stack((pos[:, idx[f"right_{part}"]], pos[:, idx[f"left_{part}"]]), dim=1)  # noqa: E731  (N, 2, 3)
+    ua, la, hd, th, sh, ft = (g(part) for part in ("upper_arm", "lower_arm", "hand", "thigh", "shin", "foot"))
     n = p.shape[0]
     has_vel = torch.ones(n, dtype=p.dtype, device=p.device) if root_lin_vel is not None else p.new_zeros(n)
     vel = to_heading(root_lin_vel[:, None])[:, 0] if root_lin_vel is not None else p.new_zeros(n, 3)
@@ -90,8 +88,7 @@ def pose_quantities(body_pos: Tensor, root_lin_vel: Tensor | None = None, root_a
         obj = scene_object.quantities(canonical, root_lin_vel, lambda v: to_heading((v - origin)[:, None])[:, 0])
     return PoseQuantities(pos=pos, pelvis_z=pos[:, idx["pelvis"], 2], head_z=pos[:, idx["head"], 2],
                           lean_forward=lean_forward, lean_left=lean_left, tilt=tilt,
-                          elbow=_inner_angle(pos[:, ua], pos[:, la], pos[:, hd]),
-                          knee=_inner_angle(pos[:, th], pos[:, sh], pos[:, ft]),
+                          elbow=_inner_angle(ua, la, hd), knee=_inner_angle(th, sh, ft),
                           vel=vel, yaw_rate=yaw_rate, has_vel=has_vel, obj=obj)  # fmt: skip
 
 
@@ -615,6 +612,7 @@ class PoseCaptioner:
         if missing:
             raise ValueError(f"body_names lacks {sorted(missing)}")
         self._perm = [self.body_names.index(n) for n in BODY_NAMES]
+        self._identity = self._perm == list(range(len(BODY_NAMES)))
         self.phrases: list[str] = [p.texts[0] for p in self._phrases]
         self.phrase_texts: list[tuple[str, ...]] = [tuple(p.texts) for p in self._phrases]
         self.weights = torch.tensor([p.weight for p in self._phrases], dtype=torch.float32)
@@ -627,7 +625,8 @@ class PoseCaptioner:
 
     def quantities(self, body_pos: Tensor, root_lin_vel: Tensor | None = None,
                    root_ang_vel: Tensor | None = None) -> PoseQuantities:  # fmt: skip
-        return pose_quantities(body_pos[:, self._perm], root_lin_vel, root_ang_vel, scene_object=self.scene_object)
+        canonical = body_pos if self._identity else body_pos[:, self._perm]  # a list index would sync with a GPU
+        return pose_quantities(canonical, root_lin_vel, root_ang_vel, scene_object=self.scene_object)
 
     def activations(self, body_pos: Tensor, body_rot: Tensor | None = None, root_lin_vel: Tensor | None = None,
                     root_ang_vel: Tensor | None = None) -> Tensor:  # fmt: skip
