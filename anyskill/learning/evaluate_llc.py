@@ -10,6 +10,8 @@
 - **latent fidelity**: for each clip, start at its first frame with z = E(its first window),
   run ``fidelity_seconds``, encode the produced motion with E, and rank the commanded clip among
   all clips by cosine similarity to their latents: top-1 / top-5 retrieval (chance 1/C, 5/C);
+  ``per_clip`` lists each clip's rank and whether that rollout fell or ended down (which motions
+  the LLC can do), ``fidelity_fall_rate`` / ``fidelity_down_rate`` their shares;
 - **pictures**: a stick-figure GIF grid of up to 8 clips (reference grey, policy black) and a
   PNG of the training curves from the run's TensorBoard logs.
 """
@@ -127,15 +129,17 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         clip_ids = torch.arange(num_clips, device=feats.device)
         z_clip = enc(feats.windows(clip_ids, torch.zeros_like(clip_ids), enc.window))
     steps = int(round(fidelity_seconds * hz))
-    z_made, videos = [], []
+    z_made, videos, clip_fell, clip_down = [], [], [], []
     for lo in range(0, num_clips, n):
         ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
         pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
         st = ml.state_at(pad, torch.zeros(n, device=feats.device))
-        f, bodies, _, _ = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
+        f, bodies, fell_c, down_c = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
         with torch.inference_mode():
             made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
         z_made.append(made)
+        clip_fell += fell_c[: len(ids)].tolist()
+        clip_down += down_c[: len(ids)].tolist()
         for j, c in enumerate(ids.tolist()):
             if len(videos) < num_videos:
                 frames = ml.clip_frames(c).body_pos[:steps].to(bodies.device)
@@ -155,6 +159,11 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "top1_retrieval": float((rank < 1).float().mean()),
         "top5_retrieval": float((rank < 5).float().mean()),
         "chance_top1": 1.0 / num_clips,
+        "fidelity_fall_rate": sum(clip_fell) / num_clips,  # of the fidelity rollouts: each clip's own start and latent
+        "fidelity_down_rate": sum(clip_down) / num_clips,
+        # which motions the LLC can do: per clip, the fidelity rollout's retrieval rank (1 = its own clip) and its end
+        "per_clip": [{"clip": name, "rank": int(r) + 1, "fell": bool(fl), "ended_down": bool(dn)}
+                     for name, r, fl, dn in zip(ml.clip_names, rank.tolist(), clip_fell, clip_down)],
     }
     write_json_atomic(metrics, out_dir / "eval.json")
     render_stick_figure_grid_gif([v for _, v in videos], ml.parent_indices, out_dir / "llc_grid.gif",

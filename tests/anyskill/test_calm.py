@@ -176,6 +176,10 @@ class TestTinyTraining:
         assert metrics["num_clips"] == 3 and 0.0 <= metrics["fall_rate"] <= 1.0 and 0.0 <= metrics["fall_rate_matched"] <= 1.0
         assert metrics["fall_rate"] <= metrics["down_rate"] <= 1.0 and metrics["fall_rate_matched"] <= metrics["down_rate_matched"]
         assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
+        per_clip = metrics["per_clip"]
+        assert [c["clip"] for c in per_clip] == list(motion_lib.clip_names) and all(1 <= c["rank"] <= 3 for c in per_clip)
+        assert metrics["top1_retrieval"] == pytest.approx(sum(c["rank"] == 1 for c in per_clip) / 3)
+        assert metrics["fidelity_down_rate"] == sum(c["ended_down"] for c in per_clip) / 3 >= metrics["fidelity_fall_rate"]
         for name in ("eval.json", "llc_grid.gif", "curves.png"):
             assert (tmp_path / "eval" / name).stat().st_size > 0
 
