@@ -3,6 +3,9 @@
 #   bash scripts/device_jobs.sh llc MINUTES [ARGS]       train the LLC in $RUN (default /tmp/llc; ARGS go to
 #                                                        train-llc: --resume, --set K=V), export it to $OUT
 #   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest $RUN checkpoint -> $OUT
+#   bash scripts/device_jobs.sh shipped-then-llc MINUTES  eval-llc of the shipped LLC (CPU vs GPU physics: docs/gpu.md),
+#                                                        then the fine-tune of it under the 0.5 m fall rule (llc job,
+#                                                        RUN=/tmp/llc05) and its eval-llc: what one call should do first
 #   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
 #   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
 #   bash scripts/device_jobs.sh sweep MINUTES TEXT 'ARGS' ...   train-text runs of one instruction side by side,
@@ -24,7 +27,7 @@ case $job in
 llc)
   minutes=$1; shift
   python -m anyskill.cli train-llc --run-dir "$RUN" --iterations 100000 --max-minutes "$minutes" "$@" 2>&1 | quiet \
-    | grep -E "Learning iteration|Mean reward|Mean episode|style|acc_|fall|Total|time budget|resumed|Error|error|Traceback" \
+    | grep -E "Learning iteration|Mean reward|Mean episode|style|acc_|fall|Total|time budget|resumed|policy and encoder|Error|error|Traceback" \
     | tail -c 3000000 > "$OUT/${name}_train_$(date +%H%M).log"
   ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
   python -m anyskill.cli export-llc "$ckpt" --out "$RUN.export.pt" 2>&1 | quiet | tail -3
@@ -81,6 +84,12 @@ bench)
   python -m anyskill.cli bench-render --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5
   python -m anyskill.cli bench-text --scorer clip-untrained --compare-projection --max-minutes "$minutes" \
     --out "$OUT/bench_text_clip_untrained.json" 2>&1 | quiet | tail -5 ;;
+shipped-then-llc)
+  minutes=$1
+  python -m anyskill.cli eval-llc models/llc_default.pt --out /tmp/shipped.eval 2>&1 | quiet | grep -v '"clip"\|rank\|fell\|ended_down\|^ *[{}],\?$' | tail -16
+  tar czf "$OUT/shipped_eval.tgz" -C /tmp shipped.eval
+  RUN=/tmp/llc05 bash "$0" llc "$minutes" --fall-head-height 0.5 --init-from models/llc_default.pt
+  RUN=/tmp/llc05 bash "$0" eval-llc ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &
   bash "$0" text "$@"
