@@ -16,6 +16,7 @@ import platform
 import time
 
 import torch
+import torch.nn.functional as F
 import warp as wp
 
 from .envs import EnvConfig, HumanoidEnv
@@ -307,6 +308,7 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
     seconds = hist[-1][0]
     hlc_steps = len(hist) * cfg["num_steps_per_env"] * env.num_envs
     dev = env.env.wp_device
+    breakdown = hlc_step_breakdown(env, runner)
     return {
         "benchmark": "text",
         "text": env.text,
@@ -323,4 +325,26 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
         "screening_seconds": screening["seconds"] if screening else 0.0,
         "similarity_start": round(hist[0][2], 4),
         "similarity_end": round(sum(h[2] for h in hist[-10:]) / len(hist[-10:]), 4),
+        "ms_per_hlc_step": breakdown,
     }
+
+
+@torch.no_grad()
+def hlc_step_breakdown(env, runner, repeats: int = 20, warmup: int = 3) -> dict:
+    """Milliseconds of one HLC step's parts, each timed alone (device synchronised): the HLC policy, the LLC's
+    ``llc_steps`` control steps (policy and simulation), the scorer (agent features and cosine: render + encode,
+    the offline captioner or the projection MLP) and the whole ``env.step``."""
+    device = str(env.device)
+    obs = env.get_observations()
+    policy = runner.get_inference_policy(device=env.device)
+    z = env.llc_latent(F.normalize(policy(obs).float(), dim=-1))
+
+    def llc_steps():
+        for _ in range(env.cfg_hlc.llc_steps):
+            env.env.step(env.llc.act(env.env.obs_t, z))
+
+    parts = {"hlc_policy": lambda: policy(obs), "llc_steps": llc_steps, "scorer": env._similarity,
+             "env_step": lambda: env.step(policy(obs))}
+    out = {name: round(1000 * _timed(fn, device, repeats, warmup), 3) for name, fn in parts.items()}
+    env.reset()
+    return out

@@ -131,6 +131,18 @@ def test_the_policy_selection_runs_beside_the_projection(tmp_path):
     assert (run / "projection.pt").is_file()
 
 
+def test_the_hlc_step_breakdown_times_each_part(tmp_path):
+    from anyskill.bench import hlc_step_breakdown
+
+    env = _stand_in_env(2, episode_length=10)
+    runner = train_text(env, _tiny_cfg(2, save_interval=100, hidden=8), tmp_path / "run", iterations=1, progress=False)
+    calls = env.llc.calls
+    ms = hlc_step_breakdown(env, runner, repeats=2, warmup=1)
+    assert set(ms) == {"hlc_policy", "llc_steps", "scorer", "env_step"} and all(v > 0 for v in ms.values())
+    assert ms["env_step"] > ms["hlc_policy"]  # a step runs the LLC's five control steps and the scorer too
+    assert env.llc.calls == calls + 2 * 3 * env.cfg_hlc.llc_steps  # llc_steps and env_step, 1 + 2 calls each
+
+
 def test_resume_loads_the_checkpoint_exactly(tmp_path):
     run, cfg = tmp_path / "run", _tiny_cfg(2, save_interval=100, hidden=8)
     train_text(_stand_in_env(2), cfg, run, iterations=2, progress=False)
