@@ -488,10 +488,7 @@ def _cmd_train_llc(args) -> None:
     from .overrides import apply_overrides
     from .tasks.llc_calm import make_config
 
-    if args.resume and args.init_from:
-        raise SystemExit("train-llc: --init-from starts a new run from an exported LLC; --resume continues this run's own "
-                         "checkpoint: give one of them")
-    if args.init_from and not Path(args.init_from).is_file():
+    if args.init_from and not args.resume and not Path(args.init_from).is_file():  # before an earlier run is moved aside
         raise SystemExit(f"train-llc: --init-from {args.init_from}: no such file (an exported LLC, e.g. models/llc_default.pt)")
     device = resolve_device(args.device)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
