@@ -286,7 +286,8 @@ def seconds_to_plateau(history: list[tuple[float, int, float]], *, fraction: flo
 
 def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", clip_checkpoint: str | None = None,
                num_envs: int | None = None, iterations: int = 300, max_seconds: float | None = None,
-               projection: bool = False, device: str | None = None, run_dir=None, init: str = "best-clip") -> dict:
+               projection: bool = False, device: str | None = None, run_dir=None, init: str = "best-clip",
+               compile_scorer: bool = False) -> dict:
     """One train-text run timed: HLC and LLC steps/s over training (updates included) and the wall
     time to the similarity plateau (``seconds_to_plateau``; ``screening_seconds`` of ``init``'s clip
     screening come before it, as in train-text); with ``projection``, a fifth of the iterations score
@@ -297,7 +298,8 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
                                       make_hlc_train_cfg, train_text)
 
     env, _, scorer_name, _ = build_text_env(text, llc=llc, scorer_kind=scorer, clip_checkpoint=clip_checkpoint,
-                                            reward="cosine", early_termination=True, num_envs=num_envs, device=device)
+                                            reward="cosine", early_termination=True, num_envs=num_envs, device=device,
+                                            compile_scorer=compile_scorer)
     cfg = make_hlc_train_cfg()
     z0, screening = choose_initial_latent(env, init)
     with tempfile.TemporaryDirectory() as tmp:
@@ -314,6 +316,7 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
         "text": env.text,
         "scorer": scorer_name,
         "projection": projection,
+        "scorer_compiled": bool(getattr(env.scorer, "compiled", False)),
         "device_name": wp.get_device(dev).name if dev != "cpu" else "cpu",
         "num_envs": env.num_envs,
         "iterations": len(hist),
@@ -333,7 +336,9 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
 def hlc_step_breakdown(env, runner, repeats: int = 20, warmup: int = 3) -> dict:
     """Milliseconds of one HLC step's parts, each timed alone (device synchronised): the HLC policy, the LLC's
     ``llc_steps`` control steps (policy and simulation), the scorer (agent features and cosine: render + encode,
-    the offline captioner or the projection MLP) and the whole ``env.step``."""
+    the offline captioner or the projection MLP) and the whole ``env.step``. An offline scorer that ran
+    eagerly is also timed compiled (``scorer_when_compiled``, after ``scorer_compile_seconds`` of compiling:
+    whether :meth:`OfflineScorer.compile` pays on this device) and then put back as it was."""
     device = str(env.device)
     obs = env.get_observations()
     policy = runner.get_inference_policy(device=env.device)
@@ -346,5 +351,15 @@ def hlc_step_breakdown(env, runner, repeats: int = 20, warmup: int = 3) -> dict:
     parts = {"hlc_policy": lambda: policy(obs), "llc_steps": llc_steps, "scorer": env._similarity,
              "env_step": lambda: env.step(policy(obs))}
     out = {name: round(1000 * _timed(fn, device, repeats, warmup), 3) for name, fn in parts.items()}
+    scorer = env.scorer
+    if hasattr(scorer, "compile") and not scorer.compiled:  # the offline scorer, run eagerly: also time it compiled
+        t0 = time.perf_counter()
+        scorer.compile()
+        env._similarity()
+        _sync(device)
+        if scorer.compiled:  # (compiling may have failed and fallen back, saying so)
+            out["scorer_compile_seconds"] = round(time.perf_counter() - t0, 1)
+            out["scorer_when_compiled"] = round(1000 * _timed(env._similarity, device, repeats, warmup), 3)
+        scorer.compile(False)
     env.reset()
     return out

@@ -140,7 +140,8 @@ def _cmd_train_text(args) -> None:
     env, renderer, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward=args.reward,
         early_termination=not args.no_early_termination, num_envs=args.num_envs, device=args.device, start=args.start,
-        hlc={k: getattr(args, k) for k in _HLC_ARGS}, scene=args.scene, fall_head_height=args.fall_head_height)
+        hlc={k: getattr(args, k) for k in _HLC_ARGS}, scene=args.scene, fall_head_height=args.fall_head_height,
+        compile_scorer=args.compile_scorer)
     run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = make_hlc_train_cfg()
     overrides = apply_overrides(train_cfg, args.set or [])
@@ -299,6 +300,13 @@ def _add_start_arg(p) -> None:
                    help="episode start: a motion frame at the origin (the LLC's training starts) or the rest pose")
 
 
+def _add_compile_arg(p) -> None:
+    """``--compile-scorer`` of train-text and bench-text."""
+    p.add_argument("--compile-scorer", action="store_true",
+                   help="run the offline scorer through torch.compile: fewer, fused kernels per step "
+                        "(compiles on the first step; results match the eager path to float rounding)")
+
+
 def _add_init_arg(p) -> None:
     """``--init`` of train-text and bench-text (the choices are ``train_text.INIT_MODES``)."""
     p.add_argument("--init", default="best-clip", choices=("best-clip", "spread"),
@@ -387,7 +395,8 @@ def _cmd_bench_text(args) -> None:
     results = [bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
                           num_envs=args.num_envs, iterations=args.iterations,
                           max_seconds=_seconds(args.max_minutes),
-                          projection=projection, device=args.device, init=args.init)
+                          projection=projection, device=args.device, init=args.init,
+                          compile_scorer=args.compile_scorer)
                for projection in ((False, True) if args.compare_projection else (args.projection,))]
     for r in results:
         print(json.dumps(r), flush=True)
@@ -589,6 +598,7 @@ def main(argv: list[str] | None = None) -> None:
     _add_fall_arg(p)
     _add_scene_arg(p)
     p.add_argument("--projection", action="store_true", help="after a warm-up with the real scorer, train on the state-projection MLP")
+    _add_compile_arg(p)
     p.add_argument("--projection-warmup", type=int, default=None, help="iterations with the real scorer (default: 1/5)")
     p.add_argument("--projection-check-every", type=int, default=10, help="real-scorer drift check every k steps (0: never)")
     p.add_argument("--projection-refit-every", type=int, default=10,
@@ -653,6 +663,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--max-minutes", type=float, default=None)
     p.add_argument("--projection", action="store_true", help="train on the state-projection MLP after a warm-up")
     p.add_argument("--compare-projection", action="store_true", help="run without and with the projection, same settings")
+    _add_compile_arg(p)
     _add_init_arg(p)
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None, help="also write the JSON here")

@@ -47,14 +47,16 @@ within ~1.5 s under 98% of the clip latents (README)."""
 
 def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpoint: str | None, reward: str,
                     early_termination: bool, num_envs: int | None, device: str | None, start: str = "reference",
-                    hlc: dict | None = None, scene: str | None = None, fall_head_height: float | None = None):
+                    hlc: dict | None = None, scene: str | None = None, fall_head_height: float | None = None,
+                    compile_scorer: bool = False):
     """(HLCEnv, renderer, scorer name, LLC path) for one instruction: the frozen LLC (default
     ``models/llc_default.pt``), a humanoid env whose episodes start as ``start`` says (:data:`START_MODES`),
     the renderer, the scorer and the reward; ``hlc`` sets :class:`HLCConfig` fields (``w_text``,
     ``w_latent``, ``alive_bonus``, ...; None values keep the defaults). ``scene``: a shipped scene's
     name or a scene USD (:func:`anyskill.scene.load_scene`): its object joins every world, the camera
     aims at it, the HLC observes it and the offline scorer gets its object phrases. ``fall_head_height``: a
-    world whose head is lower has fallen and is reset (default ``FALL_HEAD_HEIGHT``, 0.15 m, the paper's rule)."""
+    world whose head is lower has fallen and is reset (default ``FALL_HEAD_HEIGHT``, 0.15 m, the paper's rule).
+    ``compile_scorer``: run the offline scorer through ``torch.compile`` (:meth:`OfflineScorer.compile`)."""
     import warp as wp
 
     from ..envs import FALL_HEAD_HEIGHT, EnvConfig, HLCEnv, HumanoidEnv
@@ -97,6 +99,10 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     renderer = BatchRenderer(base.sim, scene_spec.camera() if scene_spec else None)
     scorer, scorer_name = build_scorer(scorer_kind, renderer=renderer, device=str(wp.device_to_torch(device)),
                                        clip_checkpoint=clip_checkpoint, scene_object=obj)
+    if compile_scorer:
+        if not hasattr(scorer, "compile"):
+            raise ValueError(f"--compile-scorer compiles the offline scorer only; this run scores with {scorer_name}")
+        scorer.compile()
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
     env = HLCEnv(base, frozen, scorer, text, cfg, text_reward=make_text_reward(reward, **reward_kwargs), scene_object=obj)
     return env, renderer, scorer_name, llc_path

@@ -508,6 +508,7 @@ class OfflineScorer:
         self._init_activities()
         if prior is not None:
             self.set_prior(prior)
+        self._compiled, self._compile_log = None, print  # see compile()
 
     def _init_activities(self) -> None:
         """Activity embeddings (K, E) (each the normalised mean of its texts') and unit posecode vectors (K, P)."""
@@ -551,11 +552,24 @@ class OfflineScorer:
     def features_from_activations(self, active: Tensor, weights: Tensor | None = None) -> Tensor:
         """Phrase activations (N, P) in [0, 1] -> agent features (N, D), unit norm. ``weights`` (P,)
         replaces ``phrase_weights`` (the calibration fit passes the weights it is fitting)."""
-        a = active.to(self.phrase_embeddings)
         w = self.phrase_weights if weights is None else weights
-        if self.space == "posecode":
-            return torch.nn.functional.normalize((a - self.prior) * w, dim=-1, eps=1e-8)
-        return torch.nn.functional.normalize((a * w) @ self.phrase_embeddings, dim=-1, eps=1e-8)
+        return _agent_features(active, self.space, self.prior, w, self.phrase_embeddings)
+
+    def compile(self, enabled: bool = True, log=print) -> "OfflineScorer":
+        """Run :meth:`features_from_state` (the captioner's ~1,600 small tensor ops and the feature) through
+        ``torch.compile``, which fuses them into a few kernels: on a GPU the eager path is bound by
+        kernel launches, not arithmetic. The first call of each batch size compiles (tens of seconds
+        cold, seconds from the inductor cache); results match the eager path to float rounding. If
+        compiling fails, it says so in one line and runs eagerly from then on. ``enabled=False`` goes back
+        to the eager path."""
+        self._compiled = torch.compile(_state_features, dynamic=False) if enabled else None
+        self._compile_log = log
+        return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`features_from_state` runs compiled (:meth:`compile`, and it has not failed)."""
+        return self._compiled is not None
 
     def features_from_state(self, body_pos: Tensor, body_rot: Tensor | None = None, root_lin_vel: Tensor | None = None,
                             root_ang_vel: Tensor | None = None) -> Tensor:  # fmt: skip
@@ -565,6 +579,15 @@ class OfflineScorer:
         ``root_lin_vel`` / ``root_ang_vel`` (N, 3) [m/s], [rad/s] world; see
         :meth:`PoseCaptioner.activations`.
         """
+        if self.compiled:
+            try:
+                return self._compiled(self.captioner, self.space, body_pos, root_lin_vel, root_ang_vel, self.prior,
+                                      self.phrase_weights, self.phrase_embeddings)  # fmt: skip
+            except Exception as exc:  # noqa: BLE001  (a compiler failure; bad input fails the eager path below too)
+                self._compiled = None
+                reason = (str(exc).strip().splitlines() or [""])[0][:200]
+                self._compile_log(f"torch.compile of the offline scorer failed ({type(exc).__name__}: {reason}); "
+                                  "running it eagerly")
         active = self.captioner.activations(body_pos, body_rot, root_lin_vel, root_ang_vel)
         return self.features_from_activations(active)
 
@@ -673,6 +696,22 @@ class OfflineScorer:
         """Cosine similarity (N, M) of unit agent features (N, D) and unit text features (M, D)."""
         return agent_features @ text_features.T
 
+
+
+def _agent_features(active: Tensor, space: str, prior: Tensor, weights: Tensor, embeddings: Tensor) -> Tensor:
+    """(N, P) activations -> (N, D) unit agent features (see :class:`OfflineScorer`)."""
+    a = active.to(embeddings)
+    if space == "posecode":
+        return torch.nn.functional.normalize((a - prior) * weights, dim=-1, eps=1e-8)
+    return torch.nn.functional.normalize((a * weights) @ embeddings, dim=-1, eps=1e-8)
+
+
+def _state_features(captioner: PoseCaptioner, space: str, body_pos: Tensor, root_lin_vel, root_ang_vel, prior: Tensor,
+                    weights: Tensor, embeddings: Tensor) -> Tensor:  # fmt: skip
+    """States -> agent features, the per-step path :meth:`OfflineScorer.compile` compiles (the scorer's
+    tensors come as arguments, so a later calibration or prior is used, not a copy baked in)."""
+    active = captioner.activations(body_pos, None, root_lin_vel, root_ang_vel)
+    return _agent_features(active, space, prior, weights, embeddings)
 
 
 def load_devset(path: str | Path = DEVSET_PATH) -> dict:

@@ -158,6 +158,37 @@ class TestScorerInterface:
         s = sc.similarity(f, t)
         assert s.shape == (4, 3) and torch.allclose(s[:, 0], s[:, 2])
 
+    def test_compiled_features_match_the_eager_ones(self):
+        from anyskill.rewards.pose_captioner import _default_phrases
+
+        cap = PoseCaptioner(_default_phrases()[:6])  # a few posecodes: a short compile
+        sc = OfflineScorer(cap, HashingEmbedder(dim=16), activities=None, exemplars=None, calibration=None)
+        pos = torch.stack((_standing(), _arms_up(), _squat()))
+        vel = torch.tensor([[1.2, 0.0, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 0.0]])
+        with torch.inference_mode():  # as in training
+            eager = sc.features_from_state(pos, None, vel, torch.zeros(3, 3))
+            assert sc.compile() is sc and sc.compiled
+            assert torch.allclose(sc.features_from_state(pos, None, vel, torch.zeros(3, 3)), eager, atol=1e-6)
+            sc.set_prior(torch.full((sc.dim,), 0.2))  # the scorer's tensors are arguments, not baked in
+            assert sc.compiled
+            assert torch.allclose(sc.features_from_state(pos, None, vel, torch.zeros(3, 3)),
+                                  sc.features_from_activations(cap.activations(pos, None, vel, torch.zeros(3, 3))),
+                                  atol=1e-6)  # fmt: skip
+        assert not sc.compile(False).compiled
+
+    def test_a_failed_compile_falls_back_to_eager_in_one_line(self, monkeypatch):
+        def broken(*args, **kwargs):
+            raise RuntimeError("no backend here\nlong compiler trace")
+
+        monkeypatch.setattr(torch, "compile", lambda fn, **kw: broken)
+        said = []
+        sc = OfflineScorer(embedder=HashingEmbedder(dim=16)).compile(log=said.append)
+        pos = torch.stack((_standing(), _arms_up()))
+        f = sc.features_from_state(pos)
+        assert not sc.compiled and len(said) == 1 and "RuntimeError: no backend here" in said[0]
+        assert "long compiler trace" not in said[0]
+        assert torch.allclose(f, sc.features_from_state(pos)) and len(said) == 1
+
     def test_prior_is_the_mean_activation(self):
         sc = OfflineScorer(embedder=HashingEmbedder(dim=16))
         pos = torch.stack((_standing(), _arms_up()))
