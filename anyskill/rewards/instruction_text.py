@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "named_directions", "named_vertical", "mirror_sides"]
+__all__ = ["OPPOSITE", "check_instruction", "split_clauses", "signed_clauses", "named_directions", "named_vertical", "mirror_sides"]
 
 OPPOSITE = {"left": "right", "right": "left", "forward": "backward", "backward": "forward"}
 _DIRECTION_WORDS = {"left": {"left"}, "right": {"right"}, "forward": {"forward", "forwards", "ahead", "front"},
@@ -23,7 +23,8 @@ _UP_AND_DOWN = re.compile(r"\b(up and down|down and up)\b")  # back and forth, n
 _UP_COMPOUND = re.compile(r"\b[a-z]+-(up|down)s?\b")  # "push-up", "sit-ups", "touch-down": nouns, not directions
 _PUNCT = re.compile(r"[,;:.!?]")  # always a clause boundary
 _LINK = re.compile(r"\b(and|or|but|while|then|with|whilst|without)\b")  # a boundary unless a single word follows
-_NEGATION = {"not", "don't", "dont", "never", "no", "avoid", "without"}  # a clause that starts so asks for nothing
+_NEGATION_START = re.compile(r"(?:please\s+)?(?:try\s+)?(?:do\s+not|don'?t|never|not|no|avoid|without)\b\s*(?:to\b\s*)?(?:ever\b\s*)?",
+                             re.IGNORECASE)  # a clause that starts so rules out what follows ("try not to fall")
 
 
 def check_instruction(text: str, count_tokens=None, context: int | None = None, model: str = "the text encoder") -> None:
@@ -47,22 +48,32 @@ def split_clauses(text: str) -> list[str]:
     before it ("hands and knees", "up and down", "a tennis smash with arm"). What a text rules out
     is dropped: the clause after "without" ("shuffle sideways without turning") and clauses that
     start with a negation ("..., don't bend your knees"); a sentence encoder would match them to
-    the very posecodes they exclude."""
+    the very posecodes they exclude (:func:`signed_clauses` keeps them, marked). A text that only
+    rules things out is returned whole."""
+    return [c for c, negated in signed_clauses(text) if not negated] or [text]
+
+
+def signed_clauses(text: str) -> list[tuple[str, bool]]:
+    """(clause, negated) for each clause of :func:`split_clauses`'s split, in order, the ruled-out ones
+    included with their negation taken off ("don't bend your knees" -> ("bend your knees", True),
+    "... without turning" -> ("turning", True)), so a scorer can count them against the pose."""
     out = []
     for part in _PUNCT.split(text):
         pieces = _LINK.split(part)  # [clause, link word, clause, ...]
-        merged: list[str] = []
+        merged: list[list] = []  # [clause, negated]
         for i in range(0, len(pieces), 2):
             p = pieces[i].strip()
-            first = (p.lower().replace("\u2019", "'").split() or [""])[0]
-            if (i > 0 and pieces[i - 1] == "without") or first in _NEGATION:
-                merged.append("")  # ruled out; a single word after it stays out too
+            negation = _NEGATION_START.match(p.replace("\u2019", "'"))
+            if i > 0 and pieces[i - 1] == "without":
+                merged.append([p, True])  # a single word after it stays in the ruled-out clause
+            elif negation:
+                merged.append([p[negation.end():].strip(), True])
             elif merged and len(_words(p)) < 2:
-                merged[-1] = f"{merged[-1]} {pieces[i - 1]} {p}".strip() if merged[-1] else ""
+                merged[-1][0] = f"{merged[-1][0]} {pieces[i - 1]} {p}".strip()
             else:
-                merged.append(p)
-        out += [m for m in merged if _words(m)]
-    return out or [text]
+                merged.append([p, False])
+        out += [(c, neg) for c, neg in merged if _words(c)]
+    return out
 
 
 def named_directions(text: str) -> list[str]:

@@ -35,7 +35,7 @@ from ..atomic_io import read_json_entry
 from .instruction_text import OPPOSITE as _OPPOSITE
 from .instruction_text import named_directions as _named_directions
 from .instruction_text import named_vertical as _named_vertical
-from .instruction_text import check_instruction, mirror_sides, split_clauses
+from .instruction_text import check_instruction, mirror_sides, signed_clauses, split_clauses
 from .pose_captioner import PoseCaptioner
 from .scorer_calibration import load_calibration
 
@@ -86,6 +86,8 @@ EXEMPLARS_PATH = DEVSET_PATH.with_name("posecode_exemplars.json")
 """Instructions a user might type for each posecode, written blind to the labelled sets: see :func:`load_exemplars`."""
 CALIBRATION_PATH = DEVSET_PATH.with_name("posecode_calibration.json")
 """Per-posecode agent weights and text biases fitted to the labelled sets: see :mod:`.scorer_calibration`."""
+NEGATION_WEIGHT = 0.5
+"""Weight of a ruled-out clause ("don't bend your knees", "... without turning"), counted against the pose."""
 GROUNDING_MIN = 0.4
 """Below this :meth:`OfflineScorer.grounding` a text names nothing the scorer can see (train-text warns)."""
 OBJECT_GATE = (0.3, 0.6)
@@ -465,11 +467,11 @@ class OfflineScorer:
                  activities: str | Path | Sequence[dict] | None = ACTIVITIES_PATH, activity_threshold: float = 0.65,
                  activity_weight: float = 2.0, calibration: str | Path | dict | None = CALIBRATION_PATH,
                  exemplars: str | Path | Mapping | None = EXEMPLARS_PATH, refine_steps: int = REFINE_STEPS,
-                 device: str | torch.device = "cpu"):  # fmt: skip
+                 negation_weight: float = NEGATION_WEIGHT, device: str | torch.device = "cpu"):  # fmt: skip
         if space not in self.SPACES:
             raise ValueError(f"space must be one of {self.SPACES}, got {space!r}")
         self.device = torch.device(device)
-        self.space, self.relevance_z = space, float(relevance_z)
+        self.space, self.relevance_z, self.negation_weight = space, float(relevance_z), float(negation_weight)
         self.captioner = captioner if captioner is not None else PoseCaptioner()
         self.embedder = embedder if embedder is not None else shared_minilm(self.device)
         texts = self.captioner.phrase_texts
@@ -610,7 +612,9 @@ class OfflineScorer:
         Posecode space: each clause of the text (:func:`~.instruction_text.split_clauses`) is
         mapped to its relevant posecodes on its own and the unit clause vectors are summed, so an
         instruction naming two body parts asks for both. A side named by the clause, else by the
-        whole text, zeroes the posecodes of the other side."""
+        whole text, zeroes the posecodes of the other side. A clause the text rules out ("..., don't bend
+        your knees", "... without turning") is subtracted, weighted ``negation_weight``, so those posecodes
+        count against the pose instead of being matched (or ignored)."""
         tok, limit = getattr(self.embedder, "tokenizer", None), getattr(self.embedder, "max_len", None)
         count = (lambda t: len(tok.encode(t, 10**9))) if tok is not None else None
         for t in texts:
@@ -623,23 +627,29 @@ class OfflineScorer:
         return torch.nn.functional.normalize(out, dim=-1, eps=1e-8)
 
     def clause_terms(self, text: str) -> tuple[Tensor, Tensor]:
-        """What of a text does not depend on the calibration: its clauses' embeddings (C, E) and the
-        (C, P) 0/1 mask of posecodes of the side and vertical direction it rules out."""
-        clauses = split_clauses(text)
+        """What of a text does not depend on the calibration: its clauses' embeddings (C, E) and their
+        (C, P) weights: 0 on the posecodes of the side and vertical direction a clause rules out, else 1,
+        or -``negation_weight`` in a clause the text rules out (:func:`~.instruction_text.signed_clauses`)."""
+        signed = signed_clauses(text) or [(text, False)]
+        clauses = [c for c, _ in signed]
         emb = self.text_embeddings(clauses)
-        whole, vertical = _named_directions(text), _named_vertical(text)
+        asked = " ".join(c for c, negated in signed if not negated) or text  # a side named only by a ruled-out clause does not count
+        whole, vertical = _named_directions(asked), _named_vertical(asked)
         keep = torch.ones(len(clauses), self.dim, device=self.device)
         for c, clause in enumerate(clauses):
             for d in _named_directions(clause) or whole:
                 keep[c] = keep[c] * self._direction_masks[d]
             if v := _named_vertical(clause) or vertical:
                 keep[c] = keep[c] * self._vertical_masks[v]
-        return emb, keep
+        sign = torch.tensor([-self.negation_weight if negated else 1.0 for _, negated in signed], device=self.device)
+        return emb, keep * sign[:, None]
 
     def clause_vector(self, emb: Tensor, keep: Tensor, bias: Tensor) -> Tensor:
-        """Sum of the unit relevance vectors of a text's clauses (P,); differentiable in ``bias``
+        """Sum of the unit relevance vectors of a text's clauses (P,), each times its row of ``keep`` (the
+        directions it rules out zeroed; a ruled-out clause's negative); differentiable in ``bias``
         (:mod:`.scorer_calibration` fits it through this)."""
-        return torch.nn.functional.normalize(self._relevance(emb, bias) * keep, dim=-1, eps=1e-8).sum(0)
+        rel = self._relevance(emb, bias)
+        return (torch.nn.functional.normalize(rel * (keep != 0), dim=-1, eps=1e-8) * keep).sum(0)
 
     def _relevance(self, emb: Tensor, bias: Tensor) -> Tensor:
         """Text embeddings (C, E) -> relevance (C, P) >= 0: cosine to each posecode, z-scored over the

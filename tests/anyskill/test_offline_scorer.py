@@ -242,6 +242,19 @@ class TestScorerInterface:
         assert split_clauses("raise your arms, don't bend your knees") == ["raise your arms"]
         assert split_clauses("Without bending your knees, touch your toes") == ["touch your toes"]
         assert split_clauses("don't move") == ["don't move"]  # nothing left: the text as it is
+        assert split_clauses("squat, do not lean forward") == ["squat"]
+        assert split_clauses("Try not to bend your knees and raise your arms") == ["raise your arms"]
+        assert split_clauses("nod your head") == ["nod your head"] and split_clauses("notice me") == ["notice me"]
+
+    def test_signed_clauses_keep_what_is_ruled_out_marked(self):
+        from anyskill.rewards.instruction_text import signed_clauses
+
+        assert signed_clauses("walk backwards without turning around") == [("walk backwards", False), ("turning around", True)]
+        assert signed_clauses("Don\u2019t bend your knees, squat") == [("bend your knees", True), ("squat", False)]
+        assert signed_clauses("avoid bending your knees") == [("bending your knees", True)]
+        assert signed_clauses("never ever fall") == [("fall", True)]
+        assert signed_clauses("without arms") == [("arms", True)]  # a single word after "without" stays with it
+        assert signed_clauses("Avoid") == []
 
     def test_handstand_and_grip_to_one_side(self):
         hand = _arms_up()
@@ -557,6 +570,20 @@ class TestMiniLM:
         top = [p for p, _ in sc.phrase_relevance("stand on your left leg with your arms out to the sides", top=4)]
         assert "standing on the left leg" in top and "arms stretched out to the sides" in top
         assert "standing on the right leg" not in top
+
+    def test_what_a_text_rules_out_counts_against_the_pose(self):
+        sc = OfflineScorer(embedder=TestMiniLM._encoder())
+        poses = torch.stack((_standing(), _arms_up(), _squat()))
+        f = sc.features_from_state(poses)
+        s = sc.similarity(f, sc.text_features(["don't raise your arms", "raise your arms", "squat down",
+                                               "squat down, do not raise your arms", "squat down and raise your arms"]))
+        assert s[1, 1] > s[0, 1] and s[1, 0] < s[0, 0] and s[1, 0] < s[2, 0]  # negated: the arms-up frame is last
+        assert s[1, 0] < 0 < s[1, 1]
+        assert s[2, 3] > s[2, 4] and s[1, 3] < s[1, 4]  # a ruled-out clause moves both ways; the squat still counts
+        assert s[2, 3] > s[0, 3] and s[2, 3] > s[1, 3]
+        rel = dict(sc.phrase_relevance("walk forward without turning", top=40))
+        assert "turning to the left" not in rel and "walking forward" in rel
+        assert sc.text_features(["walk forward without turning"])[0][sc.captioner.phrases.index("turning to the left")] < 0
 
     def test_texts_about_no_pose_are_told_apart(self):
         """train-text warns below GROUNDING_MIN: every labelled instruction is above it, chatter below."""
