@@ -155,6 +155,12 @@ def _cmd_train_text(args) -> None:
     if not args.resume:  # a resumed run keeps the record of how it began
         write_json_atomic(run_cfg, run_dir / "text_run.json")
     print(f"train-text {env.text!r}: {env.num_envs} worlds on {env.device}, scorer: {scorer_name}, LLC: {llc_path}")
+    if not args.scene:
+        from .scene import load_scene, scene_named_by
+
+        if named := scene_named_by(env.text):
+            print(f"note: the text names a {load_scene(named).noun}, but this run has no scene, so there is none to act on; "
+                  f"add SCENE={named} (--scene {named}) for one beside the humanoid")
     _print_scorer_reading(run_cfg)
     budget = _seconds(args.max_minutes)
     init_latent, screening = (None, None) if args.resume else choose_initial_latent(env, args.init)  # resumed: weights loaded

@@ -23,7 +23,7 @@ from torch import Tensor
 from .paths import scenes_dir
 from .rotations import calc_heading_quat_inv, quat_conjugate, quat_mul, quat_rotate, quat_to_tan_norm
 
-__all__ = ["Scene", "SceneObject", "ObjectQuantities", "load_scene", "shipped_scenes"]
+__all__ = ["Scene", "SceneObject", "ObjectQuantities", "load_scene", "scene_named_by", "shipped_scenes"]
 
 _KEYS = ("object", "noun", "camera_offset", "look_at_offset")  # required; ``look_at_humanoid`` defaults to 0
 
@@ -55,6 +55,18 @@ class Scene:
 
 def shipped_scenes() -> list[str]:
     return sorted(p.stem for p in scenes_dir().glob("*.usda"))
+
+
+def scene_named_by(text: str) -> str | None:
+    """The shipped scene whose object the text names ("kick the ball" -> "ball"), else None: a run
+    without that scene has no object to act on, which a user should hear before training."""
+    import re
+
+    for name in shipped_scenes():
+        noun = load_scene(name).noun
+        if re.search(rf"\b{re.escape(noun.lower())}s?\b", text.lower()):
+            return name
+    return None
 
 
 def load_scene(name_or_path: str | Path) -> Scene:

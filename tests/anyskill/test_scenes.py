@@ -47,6 +47,14 @@ def test_scenes_load_by_name_or_path_and_bad_files_are_named(tmp_path):
         HumanoidSim(SimConfig(num_worlds=1, device="cpu", scene_paths=(str(tmp_path / "missing.usda"),)))
 
 
+
+def test_a_text_naming_a_shipped_scene_object_is_told_its_scene():
+    from anyskill.scene import scene_named_by
+
+    assert scene_named_by("kick the ball") == "ball" and scene_named_by("Sit on a Chair.") == "chair"
+    assert scene_named_by("open the door slowly") == "door" and scene_named_by("juggle two balls") == "ball"
+    assert scene_named_by("raise both arms") is None and scene_named_by("a ballet leap") is None
+
 @pytest.mark.parametrize("name", SCENE_NAMES)
 def test_every_shipped_scene_builds_with_its_object_at_the_authored_pose(name):
     sim, obj = _sim(name)
