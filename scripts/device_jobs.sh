@@ -27,7 +27,7 @@ case $job in
 llc)
   minutes=$1; shift
   python -m anyskill.cli train-llc --run-dir "$RUN" --iterations 100000 --max-minutes "$minutes" "$@" 2>&1 | quiet \
-    | grep -E "Learning iteration|Mean reward|Mean episode|style|acc_|fall|Total|time budget|resumed|policy and encoder|Error|error|Traceback" \
+    | grep -E "Learning iteration|Mean reward|Mean episode|style|acc_|fall|Total|time budget|resumed|policy and encoder|policy held|Error|error|Traceback" \
     | tail -c 3000000 > "$OUT/${name}_train_$(date +%H%M).log"
   ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
   python -m anyskill.cli export-llc "$ckpt" --out "$RUN.export.pt" 2>&1 | quiet | tail -3
@@ -88,7 +88,8 @@ shipped-then-llc)
   minutes=$1
   python -m anyskill.cli eval-llc models/llc_default.pt --out /tmp/shipped.eval 2>&1 | quiet | grep -v '"clip"\|rank\|fell\|ended_down\|^ *[{}],\?$' | tail -16
   tar czf "$OUT/shipped_eval.tgz" -C /tmp shipped.eval
-  RUN=/tmp/llc05 bash "$0" llc "$minutes" --fall-head-height 0.5 --init-from models/llc_default.pt
+  RUN=/tmp/llc05 bash "$0" llc "$minutes" --fall-head-height 0.5 --init-from models/llc_default.pt \
+    --set algorithm.policy_warmup_updates=20
   RUN=/tmp/llc05 bash "$0" eval-llc ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &

@@ -68,6 +68,7 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
             "discriminator_updates": 8,
             "policy_window_buffer": 65536,
             "style_reward_scale": 2.0,  # CALM's disc_reward_scale
+            "policy_warmup_updates": 0,  # > 0: the first updates train critic, D and E only (for --init-from runs)
         },
         "actor": {
             "class_name": "MLPModel",

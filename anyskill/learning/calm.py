@@ -9,7 +9,8 @@ windows; after each PPO update it trains D (ternary loss + gradient penalty on r
 and E (alignment + uniformity; D sees E's latents through a stop-gradient), with AMP's
 regularisers on D (squared weights of its logit layer, weight decay on all its weights), on minibatches of
 policy windows and fresh motion windows. E, D and their optimiser are saved in the rsl-rl
-checkpoint.
+checkpoint. ``policy_warmup_updates`` > 0 holds the policy for a run's first updates, while a fresh
+critic and D catch up with a policy that starts trained (``train-llc --init-from``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class CALM(PPO):
                  discriminator_logit_reg: float = 0.01, discriminator_weight_decay: float = 1e-4,
                  alignment_weight: float = 0.1, uniformity_weight: float = 0.05, discriminator_batch_size: int = 4096,
                  discriminator_updates: int = 8, policy_window_buffer: int = 65536, style_reward_scale: float = 1.0,
-                 **ppo_kwargs):
+                 policy_warmup_updates: int = 0, **ppo_kwargs):
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.calm_cfg = dict(latent_dim=latent_dim, encoder_window=encoder_window, encoder_hidden_dims=tuple(encoder_hidden_dims),
                              discriminator_hidden_dims=tuple(discriminator_hidden_dims))
@@ -56,6 +57,9 @@ class CALM(PPO):
         self.discriminator_updates = discriminator_updates
         self.policy_window_buffer = policy_window_buffer
         self.style_reward_scale = style_reward_scale
+        if policy_warmup_updates < 0:
+            raise ValueError(f"policy_warmup_updates must be >= 0, got {policy_warmup_updates}")
+        self.policy_warmup_updates = policy_warmup_updates  # updates of this process that hold the policy (see update)
         self.progress = None  # an optional tqdm bar, advanced once per update
         self.updates_done = 0  # updates finished in this process (what an interrupted run saves)
         self.deadline: float | None = None  # wall-clock time after which update() stops the run
@@ -192,13 +196,33 @@ class CALM(PPO):
     def update(self) -> dict[str, float]:
         if self._deadline_passed():
             raise TimeBudgetReached
-        loss_dict = super().update()
+        if self.updates_done < self.policy_warmup_updates:
+            loss_dict = self._update_holding_policy()
+        else:
+            loss_dict = super().update()
         loss_dict.update(self.calm_update())
         self._buffer_step = 0
         self.updates_done += 1
         if self.progress is not None:
             self.progress.update(1)
         return loss_dict
+
+    def _update_holding_policy(self) -> dict[str, float]:
+        """PPO's update with the actor held: the critic learns, the policy (weights, observation normaliser) and
+        its optimiser state stay as they were. A run warm-started from an exported LLC (``--init-from``) has a
+        fresh critic and discriminator; their first advantages and rewards are noise, and PPO steps taken on
+        them pull the policy away from what it had learned before they can tell it anything."""
+        held = {key: value.clone() for key, value in self.actor.state_dict().items()}
+        params = list(self.actor.parameters())
+        flags = [p.requires_grad for p in params]
+        for p in params:
+            p.requires_grad_(False)  # no gradient: Adam neither steps nor updates its moments for these
+        try:
+            return super().update()
+        finally:
+            for p, flag in zip(params, flags):
+                p.requires_grad_(flag)
+            self.actor.load_state_dict(held)  # the normaliser's statistics, which update() moved
 
     # ----------------------------------------------------------------------------- checkpoints
     def train_mode(self) -> None:

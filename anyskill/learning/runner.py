@@ -103,6 +103,10 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
         runner.load(str(ckpt), map_location=env.device)
         runner.current_learning_iteration += 1
         print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})")
+    # the policy warm-up counts the run's first updates, not this call's: a resumed run holds only what is left
+    runner.alg.policy_warmup_updates = max(0, runner.alg.policy_warmup_updates - runner.current_learning_iteration)
+    if runner.alg.policy_warmup_updates:
+        print(f"policy held for {runner.alg.policy_warmup_updates} updates while the critic and discriminator warm up")
     main_rank = runner.gpu_global_rank == 0  # with torchrun, only rank 0 writes configs, logs and checkpoints
     if main_rank:
         config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg}

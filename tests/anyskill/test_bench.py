@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 from anyskill.bench import bench_render_suite, bench_sim
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_bench_sim_reports_env_and_bare_rates():
@@ -18,6 +26,19 @@ def test_bench_render_compares_with_newtons_camera():
     for row in out["results"]:
         assert row["ours_shadows_images_per_s"] > 0 and row["newton_camera_images_per_s"] > 0 and row["ours_over_newton"] > 0
     assert out["shapes_per_world"] == 18
+
+
+def test_clip_encode_bench_runs_where_warp_and_newton_are_missing(tmp_path):
+    """scripts/bench_clip_encode.py is the one-call GPU job that needs no staging: it must import neither."""
+    block = "import runpy, sys\nfor m in ('warp', 'newton', 'rsl_rl', 'pxr', 'trimesh'): sys.modules[m] = None\n"
+    run = f"sys.argv = sys.argv[1:]\nrunpy.run_path({str(REPO / 'scripts/bench_clip_encode.py')!r}, run_name='__main__')"
+    out = tmp_path / "clip.json"
+    cmd = [sys.executable, "-c", block + run, "bench", "--device", "cpu", "--batch", "2", "--repeats", "1", "--warmup", "0",
+           "--out", str(out)]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+    got = json.loads(out.read_text())
+    assert got["benchmark"] == "clip_encode" and got["device_name"] == "cpu"
+    assert [row["batch"] for row in got["results"]] == [2] and got["results"][0]["autocast_bf16_frames_per_s"] > 0
 
 
 

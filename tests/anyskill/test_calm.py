@@ -260,6 +260,30 @@ class TestTinyTraining:
         with pytest.raises(ValueError, match="resume"):
             train_llc(*tiny(), run, iterations=1, motion_lib=motion_lib, progress=False, init_from=path, resume=True)
 
+        # a warm-up holds the exported policy (weights and normaliser) while critic and D learn, then lets it go
+        def states(r):
+            return {name: {k: v.clone() for k, v in m.state_dict().items()} for name, m in
+                    (("actor", r.alg.actor), ("critic", r.alg.critic), ("disc", r.alg.discriminator))}
+
+        def same(a, b):
+            return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+        held_cfg = tiny()
+        held_cfg[2]["algorithm"]["policy_warmup_updates"] = 2
+        start = fresh_runner(tiny())
+        warm_start_from_export(start, path)
+        before = states(start)
+        run = tmp_path / "held"
+        after = states(train_llc(*held_cfg, run, iterations=2, motion_lib=motion_lib, progress=False, init_from=path))
+        assert same(after["actor"], before["actor"])
+        assert not same(after["critic"], before["critic"]) and not same(after["disc"], before["disc"])
+        resumed = train_llc(*held_cfg, run, iterations=1, motion_lib=motion_lib, progress=False, resume=True)
+        assert resumed.alg.policy_warmup_updates == 0 and not same(states(resumed)["actor"], before["actor"])
+        with pytest.raises(ValueError, match="policy_warmup_updates"):
+            bad = tiny()
+            bad[2]["algorithm"]["policy_warmup_updates"] = -1
+            fresh_runner(bad)
+
     def test_ctrl_c_saves_the_last_finished_update_and_resume_takes_it_up(self, motion_lib, tmp_path, monkeypatch):
         from anyskill.learning import CALM, latest_checkpoint, train_llc
         from anyskill.tasks.llc_calm import make_config
