@@ -496,6 +496,22 @@ def _cmd_export_llc(args) -> None:
     print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB)")
 
 
+def _llc_fall_head_height(given: float | None, resumed_config: Path | None) -> float:
+    """train-llc's fall rule: ``given``, else the resumed run's own (its config.json), else 0.5 m
+    (``anyskill.envs.DOWN_HEAD_HEIGHT``: under the paper's 0.15 m the shipped LLC learned to lie on its side)."""
+    recorded = None
+    if resumed_config is not None and resumed_config.is_file():
+        try:
+            recorded = json.loads(resumed_config.read_text())["env"]["min_body_height"]["head"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise SystemExit(f"train-llc --resume: {resumed_config}: no env.min_body_height.head ({e!r})") from None
+    if given is None:
+        return 0.5 if recorded is None else float(recorded)
+    if recorded is not None and given != recorded:
+        print(f"note: --fall-head-height {given:g} replaces the {recorded:g} m this run was trained with")
+    return given
+
+
 def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
@@ -509,11 +525,11 @@ def _cmd_train_llc(args) -> None:
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     num_envs = args.num_envs or (4096 if device.startswith("cuda") else 16)
-    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed,
-                                                 fall_head_height=args.fall_head_height)  # fmt: skip
+    run_dir = Path(args.run_dir)
+    fall = _llc_fall_head_height(args.fall_head_height, run_dir / "config.json" if args.resume else None)
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed, fall_head_height=fall)
     if args.save_interval:
         train_cfg["save_interval"] = args.save_interval
-    run_dir = Path(args.run_dir)
     if not args.resume:
         _set_aside(run_dir)
     overrides = args.set
@@ -707,7 +723,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--save-interval", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (checkpoint + logs) after this wall time")
     p.add_argument("--seed", type=int, default=0)
-    _add_fall_arg(p)
+    p.add_argument("--fall-head-height", type=float, default=None,
+                   help="[m] a world whose head is lower has fallen and is reset (default: 0.5, "
+                        "anyskill.envs.DOWN_HEAD_HEIGHT, which also resets one lying on its side; 0.15 is the "
+                        "rule the shipped LLC learned under, and it learned to lie down; a resumed run keeps its own)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a training config key, e.g. --set algorithm.learning_rate=1e-4 (repeatable; "
                         "a resumed run reuses its own)")

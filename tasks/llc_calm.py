@@ -23,7 +23,8 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
                 fall_head_height: float = FALL_HEAD_HEIGHT) -> tuple[EnvConfig, dict, dict]:  # fmt: skip
     """(env_cfg, latent_cfg, train_cfg) for ``num_envs`` worlds; ``fall_head_height``: the head height under
     which an episode ends as a fall (``anyskill.envs.DOWN_HEAD_HEIGHT``, 0.5 m, also ends a humanoid that
-    lies on its side: at 0.15 m it collects style reward lying there, and the LLC learns to)."""
+    lies on its side: at 0.15 m it collects style reward lying there, and the LLC learns to). ``train-llc``
+    trains with 0.5 m; the default here, the paper's 0.15 m, is the rule eval-llc measures falls by."""
     env_cfg = EnvConfig(
         sim=SimConfig(num_worlds=num_envs, device=device),
         episode_length=300,

@@ -23,3 +23,21 @@ def test_the_fall_head_height_sets_the_head_threshold_only():
     assert make_config(num_envs=4, device="cpu")[0].min_body_height == {"head": 0.15, "torso": 0.15, "pelvis": 0.1}
     strict = make_config(num_envs=4, device="cpu", fall_head_height=0.5)[0]
     assert strict.min_body_height == {"head": 0.5, "torso": 0.15, "pelvis": 0.1}
+
+
+def test_train_llc_falls_at_half_a_metre_unless_told_and_a_resumed_run_keeps_its_rule(tmp_path, capsys):
+    import json
+
+    from anyskill.cli import _llc_fall_head_height
+    from anyskill.envs import DOWN_HEAD_HEIGHT
+
+    assert _llc_fall_head_height(None, None) == DOWN_HEAD_HEIGHT  # the CLI spells it out to stay import-light
+    assert _llc_fall_head_height(0.15, None) == 0.15
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"env": {"min_body_height": {"head": 0.15, "torso": 0.15}}}))
+    assert _llc_fall_head_height(None, config) == 0.15
+    assert _llc_fall_head_height(None, tmp_path / "missing.json") == DOWN_HEAD_HEIGHT
+    assert _llc_fall_head_height(0.4, config) == 0.4 and "replaces the 0.15 m" in capsys.readouterr().out
+    config.write_text(json.dumps({"env": {}}))
+    with pytest.raises(SystemExit, match="min_body_height"):
+        _llc_fall_head_height(None, config)
