@@ -97,6 +97,25 @@ class HumanoidSpec:
         """(num_dofs, 2) lower/upper joint limits [rad]."""
         return np.array([(d.lower, d.upper) for d in self.dofs], dtype=np.float64)
 
+    def foot_clearance(self) -> float:
+        """[m] How high a foot body's origin (the ankle) stands above the floor with the foot flat: the depth
+        of its collision geometry below the origin, in the rest pose (5.0 cm for the AMP humanoid's foot
+        boxes); the deepest over the bodies named ``*foot``, 0 if there are none."""
+        depth = 0.0
+        for b in self.bodies:
+            if b.name.endswith("foot"):
+                depth = max(depth, max((-_geom_bottom(g) for g in b.geoms), default=0.0))
+        return depth
+
+
+def _geom_bottom(g: GeomSpec) -> float:
+    """Lowest z of a collision primitive in its body's frame (boxes are axis-aligned in the MJCF)."""
+    if g.kind == "capsule":
+        return min(g.from_to[0][2], g.from_to[1][2]) - g.radius
+    if g.kind == "box":
+        return g.pos[2] - g.half_extents[2]
+    return g.pos[2] - g.radius
+
 
 def _floats(text: str | None, n: int, where: str) -> tuple[float, ...]:
     if text is None:

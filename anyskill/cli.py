@@ -446,7 +446,10 @@ def _cmd_eval_llc(args) -> None:
         from .tasks.llc_calm import make_config
 
         env_cfg, latent_cfg, _ = make_config(num_envs=num_envs, device=device)
-        runner = frozen_llc_runner(ckpt, env_cfg, latent_cfg, MotionLib(device=device))
+        from .learning.frozen_llc import FrozenLLC
+
+        lift = FrozenLLC(ckpt, device="cpu").ground_clearance  # measured on the clips as it learned them
+        runner = frozen_llc_runner(ckpt, env_cfg, latent_cfg, MotionLib(device=device, ground_clearance=lift))
         run_dir = Path(args.run_dir) if args.run_dir else None
     else:
         runner = _llc_runner_from_checkpoint(ckpt, device, num_envs)
@@ -481,10 +484,17 @@ def _llc_runner_from_checkpoint(ckpt: Path, device: str, num_envs: int):
 
     env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device)
     saved = ckpt.parent / "config.json"
-    if saved.is_file():  # the run's own network and latent settings
+    clearance = None
+    if saved.is_file():  # the run's own network and latent settings, and its clips' lift
         cfg = json.loads(saved.read_text())
         latent_cfg, train_cfg = cfg["latent"], cfg["train"]
-    return load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device))
+        clearance = _run_ground_clearance(cfg)
+    return load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device, ground_clearance=clearance))
+
+
+def _run_ground_clearance(cfg: dict) -> float:
+    """The MotionLib lift a train-llc run's config.json records (runs from before it: 0, the clips as they came)."""
+    return float(cfg.get("motion", {}).get("ground_clearance", 0.0))
 
 
 def _cmd_export_llc(args) -> None:
@@ -536,7 +546,9 @@ def _cmd_train_llc(args) -> None:
     if args.resume and overrides is None and (run_dir / "config.json").is_file():  # a resumed run keeps its --set
         overrides = json.loads((run_dir / "config.json").read_text()).get("train", {}).get("overrides")
     train_cfg["overrides"] = apply_overrides(train_cfg, overrides or [])
-    motion_lib = MotionLib(device=device)
+    saved = run_dir / "config.json"
+    clearance = _run_ground_clearance(json.loads(saved.read_text())) if args.resume and saved.is_file() else None
+    motion_lib = MotionLib(device=device, ground_clearance=clearance)  # a resumed run goes on with its own clips
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
                        resume=args.resume, max_seconds=_seconds(args.max_minutes), init_from=args.init_from)
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")

@@ -322,6 +322,15 @@ class MotionLib:
     (locomotion, action) category of ``anyskill/data/motion_categories.json``), ``"uniform"`` or
     ``"duration"``. A clip lasts ``(frames - 1) / fps`` seconds (first to last frame).
     ``branch_switch_cost``: see :func:`rotations.euler_xyz_branch_path` (0 = per-frame choice).
+
+    ``ground_clearance`` [m] (default: ``spec.foot_clearance()``, 5 cm) lifts a clip whose lowest body
+    origin is nearer the floor than that, so that a flat foot's sole, not its ankle, rests on the floor
+    (``ground_lift`` (C,) says by how much). AMP's retargeting grounds the lowest joint and then adds a
+    root offset of 5 cm for this humanoid; the shipped clips lack that step (the lowest origin of every
+    clip is at 1 mm), which left the feet 5 cm inside the floor: every reference start popped up at
+    ~0.7 m/s, and the motion data stood 5 cm lower than a simulated humanoid can, a difference the
+    discriminator could read. 0 keeps the data's heights, as LLCs exported before the lift were trained on
+    (``FrozenLLC.ground_clearance``: an LLC is evaluated and driven on the data it learned).
     """
 
     def __init__(
@@ -333,6 +342,7 @@ class MotionLib:
         weighting: str = "category",
         categories_path: str | Path = CATEGORIES_PATH,
         branch_switch_cost: float = 0.3,
+        ground_clearance: float | None = None,
     ):
         folder = Path(data_dir) if data_dir is not None else data_root() / "motions"
         if not folder.is_dir():
@@ -363,20 +373,28 @@ class MotionLib:
         self.local_translation = torch.as_tensor(skeleton.local_translation, **f32)  # (B, 3) [m]
         self.dof_limits = torch.as_tensor(self.spec.dof_limits(), **f32)  # (D, 2) [rad]
 
+        clearance = self.spec.foot_clearance() if ground_clearance is None else float(ground_clearance)
+        self.ground_clearance = clearance  # what an LLC trained on this library records (export-llc)
         load_map, offsets = DofMap(self.spec), torch.as_tensor(skeleton.local_translation)
         frames: dict[str, list[Tensor]] = {k: [] for k in (*MotionState.__dataclass_fields__, "dof_next")}
+        lifts = []
         for e in entries:
             a = {k: torch.as_tensor(v) for k, v in load_clip_arrays(folder / e.file, e, skeleton).items()}
             local = rot.quat_normalize(a["local_rotation_xyzw"])
             root_pos, root_rot = a["root_translation"], local[:, 0]
             dof, dof_next, dof_vel = load_map.trajectory(local, float(a["fps"]), self.branch_switch_cost)
             body_pos, body_rot = forward_kinematics(root_pos, root_rot, local, offsets, self.parent_indices)
+            lift = max(0.0, clearance - float(body_pos[..., 2].min()))
+            up = torch.tensor([0.0, 0.0, lift], dtype=root_pos.dtype)
+            root_pos, body_pos = root_pos + up, body_pos + up.to(body_pos.dtype)
+            lifts.append(lift)
             clip = dict(root_pos=root_pos, root_rot=root_rot, root_lin_vel=a["global_velocity"][:, 0],
                         root_ang_vel=a["global_angular_velocity"][:, 0], dof_pos=dof, dof_vel=dof_vel,
                         body_pos=body_pos, body_rot=body_rot, local_rot=local, dof_next=dof_next)  # fmt: skip
             for k, v in clip.items():
                 frames[k].append(v)
         self._frames = {k: torch.cat(v).to(**f32) for k, v in frames.items()}
+        self.ground_lift = torch.tensor(lifts, **f32)  # (C,) [m] added to each clip's heights
         self.num_frames = torch.tensor([e.frames for e in entries], dtype=torch.long, device=self.device)
         self.fps = torch.tensor([e.fps for e in entries], **f32)
         self.durations = (self.num_frames - 1).to(torch.float32) / self.fps

@@ -96,7 +96,7 @@ def main() -> None:
     firsts = torch.stack([torch.nonzero(llc.latent_clip == c)[0, 0] for c in torch.unique(llc.latent_clip)])
     out = {"llc": args.llc, "worlds": args.worlds, "episode_steps": STEPS, "device": "cpu", "clip_first_latent_held": {}}
     held = out["clip_first_latent_held"]
-    ml = MotionLib(device="cpu")
+    ml = MotionLib(device="cpu", ground_clearance=llc.ground_clearance)  # the clips as the LLC learned them
     rest_env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=args.worlds, device="cpu"), reset_mode="default"))
     held["rest_pose"] = fall_rate(rest_env, llc, firsts)
     for name, span in IDLE_CLIPS.items():
@@ -106,7 +106,8 @@ def main() -> None:
     out["random_latent_every_5_steps"] = {}
     gen = torch.Generator().manual_seed(0)
     for label, lib in (("motion_frames:all_clips", ml), (f"motion_frames:{len(standing)}_standing_usual_clips",
-                                                         MotionLib(device="cpu", clips=standing))):  # fmt: skip
+                                                         MotionLib(device="cpu", clips=standing,
+                                                                   ground_clearance=llc.ground_clearance))):  # fmt: skip
         env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=args.worlds, device="cpu"), reset_mode="reference"), motion_lib=lib)
         out["random_latent_every_5_steps"][label] = fall_rate(env, llc, firsts, random_every=5, gen=gen)
         held[label] = fall_rate(env, llc, firsts)

@@ -35,9 +35,11 @@ FALL_HEAD_HEIGHT = 0.15
 
 DOWN_HEAD_HEIGHT = 0.5
 """[m] A humanoid whose head is lower than this is *down*: lying, collapsed or crawling on the ground.
-The head is lower in only 0.65% of the 93 clips' frames (push-ups, crawls); the shipped LLC's
+The head is lower in only 0.42% of the 93 clips' frames (push-ups, crawls; 0.65% before ``MotionLib``
+lifted them 4.9 cm onto their soles); the shipped LLC's
 collapsed humanoids lie with it at 0.22-0.45 m. Measured by the evaluations, never a termination by
-default: the fall rule (head under 0.15 m, as the paper) misses a humanoid lying on its side or front."""
+default in train-text: the paper's fall rule (head under 0.15 m) misses a humanoid lying on its side or front
+(train-llc ends episodes there)."""
 
 
 @dataclass

@@ -6,9 +6,12 @@ It keeps the last ``disc_window`` feature rows of each world and, per step, hand
 the window that *ends in the state the step reached* — built from the rows before a reset,
 so the last transition of an episode pairs with its own history, never the next episode's
 first state — with the latent that produced it (``extras["disc_windows"]``,
-``extras["latents"]``). ``extras["disc_valid"]`` is False for windows that still contain the
+``extras["latents"]``, and the motion window it was encoded from, ``extras["latent_source"]``). ``extras["disc_valid"]`` is False for windows that still contain the
 padding of a fresh episode. The style reward comes from ``reward_fn(windows, latents)``,
-attached by the learner (zeros until then).
+attached by the learner (zeros until then). With ``reference_rows`` attached (the learner's
+motion features), an episode started from a motion frame begins with that clip's preceding
+frames as its history, as CALM does, instead of copies of its first state: the first steps'
+windows are then motions the discriminator has seen, not a frozen pose it never trained on.
 """
 
 from __future__ import annotations
@@ -42,33 +45,51 @@ class LatentEnv(VecEnv):
         self.latent_steps = (latent_steps_min, latent_steps_max)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
-        self.latent_sampler: Callable[[int], torch.Tensor] | None = None
+        # n -> (n unit latents, the (clip, start frame) of the motion window each was encoded from)
+        self.latent_sampler: Callable[[int], tuple[torch.Tensor, torch.Tensor]] | None = None
+        # (clip ids, times [s], k) -> (the k motion feature rows before each time, how many are real)
+        self.reference_rows: Callable[[torch.Tensor, torch.Tensor, int], tuple[torch.Tensor, torch.Tensor]] | None = None
         n = self.num_envs
         self.latents = torch.zeros(n, latent_dim, device=self.device)
         self.latent_timer = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.latent_source = torch.full((n, 2), -1, dtype=torch.long, device=self.device)  # (clip, start); -1: none
         self.history = torch.zeros(n, disc_window, env.num_obs, device=self.device)
         self.history_len = torch.zeros(n, dtype=torch.long, device=self.device)
         self._restart(torch.arange(n, device=self.device))
 
     # ----------------------------------------------------------------------------- latents
-    def sample_latents(self, n: int) -> torch.Tensor:
-        """(n, latent_dim) unit latents: from the attached sampler (the encoder on motion windows), else uniform."""
+    def sample_latents(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n, latent_dim) unit latents and (n, 2) their motion windows' (clip, start frame): from the attached
+        sampler (the encoder on motion windows), else uniform on the sphere with source -1."""
         if self.latent_sampler is not None:
             return self.latent_sampler(n)
-        return F.normalize(torch.randn(n, self.latent_dim, device=self.device, generator=self.generator), dim=-1)
+        z = F.normalize(torch.randn(n, self.latent_dim, device=self.device, generator=self.generator), dim=-1)
+        return z, torch.full((n, 2), -1, dtype=torch.long, device=self.device)
 
     def _resample(self, ids: torch.Tensor) -> None:
         if ids.numel() == 0:
             return
-        self.latents[ids] = self.sample_latents(ids.numel()).to(self.latents)
+        z, source = self.sample_latents(ids.numel())
+        self.latents[ids] = z.to(self.latents)
+        self.latent_source[ids] = source.to(self.latent_source)
         lo, hi = self.latent_steps
         self.latent_timer[ids] = torch.randint(lo, hi + 1, (ids.numel(),), device=self.device, generator=self.generator)
 
     def _restart(self, ids: torch.Tensor) -> None:
-        """New episode for ``ids``: history padded with the reset state, a fresh latent."""
+        """New episode for ``ids``: a fresh latent; the history ends in the reset state, before it the motion's
+        preceding frames for a reference start (with ``reference_rows``), else (and before a clip's start)
+        copies of the reset state."""
         obs = self.env.obs_t[ids]
-        self.history[ids] = obs[:, None, :].expand(-1, self.disc_window, -1)
-        self.history_len[ids] = 1
+        history = obs[:, None, :].expand(-1, self.disc_window, -1).clone()
+        count = torch.zeros(ids.numel(), dtype=torch.long, device=self.device)
+        if self.reference_rows is not None and ids.numel() > 0:
+            clips, k = self.env.reset_clip_t[ids].long(), self.disc_window - 1
+            rows, count = self.reference_rows(clips.clamp_min(0), self.env.reset_time_t[ids], k)
+            count = torch.where(clips >= 0, count, 0)  # a rest-pose start has no past
+            real = torch.arange(k, device=self.device)[None, :] >= (k - count)[:, None]  # the last `count` slots
+            history[:, :k] = torch.where(real[..., None], rows.to(history), history[:, :k])
+        self.history[ids] = history
+        self.history_len[ids] = 1 + count
         self._resample(ids)
 
     # ----------------------------------------------------------------------------- VecEnv
@@ -90,7 +111,7 @@ class LatentEnv(VecEnv):
         return self.get_observations()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        z = self.latents.clone()
+        z, source = self.latents.clone(), self.latent_source.clone()
         _, _, dones, extras = self.env.step(actions)
         reached = extras["observations_before_reset"]
         windows = torch.cat([self.history[:, 1:], reached[:, None]], dim=1)
@@ -105,6 +126,7 @@ class LatentEnv(VecEnv):
         self._resample(expired)
         extras["disc_windows"] = windows
         extras["latents"] = z
+        extras["latent_source"] = source
         extras["disc_valid"] = valid
         extras["log"]["/style_reward"] = rewards.mean()
         return self.get_observations(), rewards, dones, extras

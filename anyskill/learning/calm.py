@@ -94,10 +94,12 @@ class CALM(PPO):
         self._keep_per_step = max(1, min(latent_env.num_envs, self.policy_window_buffer // steps))
         self._policy_windows = torch.zeros(steps * self._keep_per_step, self.disc_window, self.motion.num_features, device=self.device)
         self._policy_latents = torch.zeros(steps * self._keep_per_step, c["latent_dim"], device=self.device)
+        self._policy_sources = torch.full((steps * self._keep_per_step, 2), -1, dtype=torch.long, device=self.device)
         self._policy_valid = torch.zeros(steps * self._keep_per_step, dtype=torch.bool, device=self.device)
         self._buffer_step = 0
         latent_env.reward_fn = self.style_reward
         latent_env.latent_sampler = self.sample_latents
+        latent_env.reference_rows = self.motion.rows_before
         latent_env.reset()
 
     def _deadline_passed(self) -> bool:
@@ -130,10 +132,10 @@ class CALM(PPO):
         return self.style_reward_scale * L.style_reward(self.discriminator(windows, latents))
 
     @torch.no_grad()
-    def sample_latents(self, n: int) -> torch.Tensor:
-        """(n, latent_dim) E(random motion windows)."""
-        windows, _, _ = self.motion.sample_windows(n, self.encoder.window)
-        return self.encoder(windows)
+    def sample_latents(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n, latent_dim) E(random motion windows), and (n, 2) their (clip, start frame)."""
+        windows, clips, starts = self.motion.sample_windows(n, self.encoder.window)
+        return self.encoder(windows), torch.stack((clips, starts), dim=-1)
 
     def process_env_step(self, obs, rewards, dones, extras) -> None:
         k = self._keep_per_step
@@ -141,6 +143,7 @@ class CALM(PPO):
         pick = torch.randperm(rewards.shape[0], device=self.device)[:k]
         self._policy_windows[rows] = extras["disc_windows"][pick].to(self.device)
         self._policy_latents[rows] = extras["latents"][pick].to(self.device)
+        self._policy_sources[rows] = extras["latent_source"][pick].to(self.device)
         self._policy_valid[rows] = extras["disc_valid"][pick].to(self.device)
         self._buffer_step += 1
         super().process_env_step(obs, rewards, dones, extras)
@@ -155,6 +158,16 @@ class CALM(PPO):
         disc_windows = m.windows(clips, starts + max(we - k, 0), k)
         other = m.windows(clips, m.sample_starts(clips, we), we)  # a second window of the same clip
         return enc_windows, other, disc_windows, clips
+
+    @torch.no_grad()
+    def _policy_latent_now(self, idx: torch.Tensor) -> torch.Tensor:
+        """The policy windows' latents as the current E encodes their motion windows (CALM re-encodes them:
+        the latent a world was given came from an E up to a few updates older, a difference between policy
+        and real pairs that D could learn instead of the motion); the stored latent where there is no source."""
+        source = self._policy_sources[idx]
+        known = source[:, 0] >= 0
+        windows = self.motion.windows(source[:, 0].clamp_min(0), source[:, 1].clamp_min(0), self.encoder.window)
+        return torch.where(known[:, None], self.encoder(windows), self._policy_latents[idx])
 
     def calm_update(self) -> dict[str, float]:
         """Train D and E for ``discriminator_updates`` minibatches; returns mean losses and accuracies."""
@@ -174,7 +187,7 @@ class CALM(PPO):
             # 1/std^2, on average 120x, and most on the features that vary least
             real_x = self.discriminator.normalize(real).requires_grad_(True)
             logit_real = self.discriminator.logit(real_x, z_real)
-            logit_policy = self.discriminator(self._policy_windows[idx], self._policy_latents[idx])
+            logit_policy = self.discriminator(self._policy_windows[idx], self._policy_latent_now(idx))
             logit_mismatch = self.discriminator.logit(real_x.detach()[~same], mismatch_z[~same])
             disc_loss, acc = L.ternary_discriminator_loss(logit_real, logit_policy, logit_mismatch)
             gp = L.gradient_penalty(logit_real, real_x)

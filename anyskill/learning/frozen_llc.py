@@ -56,6 +56,7 @@ def export_llc(runner, path: str | Path, *, latent_stride: int = 15) -> Path:
         "encoder_hidden_dims": list(alg.calm_cfg["encoder_hidden_dims"]),
         "encoder_state_dict": _half(enc.state_dict()),
         "clip_names": list(base.motion_lib.clip_names),
+        "ground_clearance": float(base.motion_lib.ground_clearance),
         "latents": latents.cpu(),
         "latent_clip": clips.cpu(),
         "latent_start_frame": starts.cpu(),
@@ -92,6 +93,8 @@ class FrozenLLC:
         self.encoder.to(self.device).eval()
         self.latents = blob["latents"].to(self.device)
         self.latent_clip = blob["latent_clip"].to(self.device)
+        # the MotionLib lift of the clips it learned (LLCs exported before it existed: 0, the data as it came)
+        self.ground_clearance = float(blob.get("ground_clearance", 0.0))
 
     def check_env(self, env) -> None:
         """Raise ValueError naming the first mismatch between this LLC and a HumanoidEnv."""

@@ -38,6 +38,7 @@ class MotionFeatures:
         self.clip_start = table["clip_start"].to(device).long()
         self.clip_num_frames = table["clip_num_frames"].to(device).long()
         self.clip_weights = motion_lib.weights.to(device)
+        self.clip_fps = motion_lib.fps.to(device)
         self.num_clips = len(self.clip_weights)
         self.mean = out.mean(0)
         self.std = out.std(0).clamp_min(1e-2)
@@ -57,6 +58,15 @@ class MotionFeatures:
         offs = torch.arange(length, device=self.device)
         frame = (starts[:, None] + offs[None, :]).minimum(self.clip_num_frames[clip_ids][:, None] - 1)
         return self.features[self.clip_start[clip_ids][:, None] + frame]
+
+    def rows_before(self, clip_ids: Tensor, times: Tensor, length: int) -> tuple[Tensor, Tensor]:
+        """The ``length`` frames of each clip just before time ``times`` [s] (a reference start's past, oldest
+        first; frames before the clip's start repeat its first) and how many of them are real (n,)."""
+        end = torch.ceil(times * self.clip_fps[clip_ids] - 1e-4).long()  # the first frame at or after the time
+        count = end.clamp(0, length)
+        offs = torch.arange(-length, 0, device=self.device)
+        frame = (end[:, None] + offs[None, :]).clamp(min=0).minimum(self.clip_num_frames[clip_ids][:, None] - 1)
+        return self.features[self.clip_start[clip_ids][:, None] + frame], count
 
     def sample_windows(self, n: int, length: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """(windows (n, length, F), clip_ids (n,), starts (n,)) drawn by clip weight, uniform in time."""

@@ -5,7 +5,8 @@ canonical 15-body humanoid, combined by products (AND) and ``1 - x`` (NOT); all 
 no per-world Python loop. Quantities are taken in the *hip heading frame*: origin under the
 pelvis, x forward (perpendicular to the hip line, horizontal), y to the character's left, z up;
 the heading comes from the hips, not the pelvis rotation, so it is defined when lying down too.
-Heights are absolute (floor at z = 0). Units: m, rad, m/s, rad/s.
+Heights are measured from :data:`HEIGHT_ZERO` above the floor, about where a flat foot's ankle is (a
+standing foot's origin is near 0). Units: m, rad, m/s, rad/s.
 
 The soft edges make the reward built on these phrases continuous in the pose (a hard threshold
 gives a flat reward with steps). The phrase texts are written to describe the geometry, not to
@@ -21,7 +22,7 @@ from typing import Callable, Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["BODY_NAMES", "Phrase", "PoseQuantities", "PoseCaptioner", "pose_quantities", "object_phrases"]
+__all__ = ["HEIGHT_ZERO", "BODY_NAMES", "Phrase", "PoseQuantities", "PoseCaptioner", "pose_quantities", "object_phrases"]
 
 BODY_NAMES = ("pelvis", "torso", "head", "right_upper_arm", "right_lower_arm", "right_hand", "left_upper_arm",
               "left_lower_arm", "left_hand", "right_thigh", "right_shin", "right_foot", "left_thigh", "left_shin",
@@ -29,6 +30,11 @@ BODY_NAMES = ("pelvis", "torso", "head", "right_upper_arm", "right_lower_arm", "
 """The asset's body order (body origins: shoulder, elbow, wrist, hip, knee, ankle joints)."""
 
 DEG = math.pi / 180.0
+HEIGHT_ZERO = 0.049
+"""[m] The zero of the captioner's heights: what ``MotionLib`` lifts the shipped clips by (``ground_lift``:
+the foot's 5 cm clearance less the 1 mm their ankles rested at). The thresholds below were written on the
+clips as they came, feet inside the floor; measured from here they see the heights they were written for,
+on the lifted clips and on the simulated humanoid alike."""
 
 
 @dataclass
@@ -70,7 +76,7 @@ def pose_quantities(body_pos: Tensor, root_lin_vel: Tensor | None = None, root_a
         cc, ss = c.view(shape), s.view(shape)
         return torch.stack((cc * v[..., 0] + ss * v[..., 1], -ss * v[..., 0] + cc * v[..., 1], v[..., 2]), dim=-1)
 
-    origin = torch.nn.functional.pad(p[:, idx["pelvis"], :2], (0, 1))  # the pelvis on the floor (no host-built tensor)
+    origin = torch.nn.functional.pad(p[:, idx["pelvis"], :2], (0, 1), value=HEIGHT_ZERO)  # under the pelvis, ankle high
     pos = to_heading(p - origin[:, None])
     up = pos[:, idx["head"]] - pos[:, idx["pelvis"]]
     lean_forward = torch.atan2(up[:, 0], up[:, 2])
@@ -632,7 +638,7 @@ class PoseCaptioner:
                     root_ang_vel: Tensor | None = None) -> Tensor:  # fmt: skip
         """(N, P) phrase activations in [0, 1].
 
-        ``body_pos`` (N, 15, 3) [m] world, z up, floor at 0; ``body_rot`` is accepted for interface
+        ``body_pos`` (N, 15, 3) [m] world, z up, floor at 0 (heights are taken from :data:`HEIGHT_ZERO`); ``body_rot`` is accepted for interface
         symmetry and unused (the heading comes from the hips); ``root_lin_vel`` [m/s] and
         ``root_ang_vel`` [rad/s] (N, 3) world, optional (locomotion phrases stay 0 without them).
         """

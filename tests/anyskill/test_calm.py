@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -133,12 +134,45 @@ class TestLatentEnv:
         _, _, _, extras = env.step(torch.zeros(3, env.num_actions))
         assert not extras["disc_valid"].any()
 
+    def test_a_reference_start_begins_with_its_clips_preceding_frames(self, motion_lib):
+        from anyskill.learning.motion_features import MotionFeatures
+
+        base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=6, device="cpu"), reset_mode="reference"), motion_lib=motion_lib)
+        env = LatentEnv(base, latent_dim=8, disc_window=4)
+        mf = MotionFeatures(motion_lib, base, device="cpu")
+        env.reference_rows = mf.rows_before
+        env.reset()
+        clips, times = base.reset_clip_t.long(), base.reset_time_t
+        assert (clips >= 0).all()
+        end = torch.ceil(times * motion_lib.fps[clips] - 1e-4).long()  # first frame at or after the start
+        for w in range(6):
+            c, e = int(clips[w]), int(end[w])
+            have = min(e, 3)
+            assert int(env.history_len[w]) == 1 + have
+            torch.testing.assert_close(env.history[w, -1], base.obs_t[w])
+            if have:  # the frames just before the start, oldest first
+                torch.testing.assert_close(env.history[w, 3 - have:3], mf.features[int(mf.clip_start[c]) + e - have:int(mf.clip_start[c]) + e])
+            torch.testing.assert_close(env.history[w, :3 - have], base.obs_t[w].expand(3 - have, -1))
+        # the same clip's start state and frames: a window through a start is a stretch of the motion
+        first = mf.rows_before(torch.tensor([0]), torch.tensor([2.0 / 30]), 3)
+        assert first[1].tolist() == [2] and torch.equal(first[0][0, 0], first[0][0, 1])  # frame 0 repeated before the clip
+        _, _, dones, extras = env.step(torch.zeros(6, env.num_actions))
+        assert not dones.any() and extras["disc_valid"].tolist() == [1 + min(int(e), 3) + 1 >= 4 for e in end]
+
     def test_observation_carries_the_latent(self, motion_lib):
         base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu")), motion_lib=motion_lib)
         env = LatentEnv(base, latent_dim=8, disc_window=3)
         obs = env.get_observations()["policy"]
         assert obs.shape == (2, base.num_obs + 8)
         torch.testing.assert_close(obs[:, -8:].norm(dim=-1), torch.ones(2))
+
+
+def test_the_shipped_llc_learned_the_clips_as_they_came():
+    """Exported before MotionLib lifted the clips onto their soles: it is evaluated and driven on its own data."""
+    from anyskill.learning.frozen_llc import FrozenLLC
+    from anyskill.paths import REPO_ROOT
+
+    assert FrozenLLC(REPO_ROOT / "models" / "llc_default.pt").ground_clearance == 0.0
 
 
 class TestTinyTraining:
@@ -188,6 +222,8 @@ class TestTinyTraining:
         path = export_llc(runner, tmp_path / "llc.pt")
         llc = FrozenLLC(path)
         llc.check_env(runner.env.env)
+        assert llc.ground_clearance == motion_lib.ground_clearance == pytest.approx(0.05)  # the clips it learned
+        assert json.loads((tmp_path / "config.json").read_text())["motion"] == {"ground_clearance": motion_lib.ground_clearance}
         obs = runner.env.get_observations()
         with torch.no_grad():
             want = runner.get_inference_policy()(obs)
@@ -206,9 +242,37 @@ class TestTinyTraining:
         with pytest.raises(ValueError, match="clips"):
             frozen_llc_runner(path, env_cfg, latent_cfg, MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz"]))
 
-    def test_a_new_run_starts_from_an_exported_llc(self, motion_lib, tmp_path):
-        import json
+    def test_d_sees_the_policys_latents_as_the_current_encoder_puts_them(self, motion_lib):
+        from anyskill.learning import AtomicRunner
+        from anyskill.tasks.llc_calm import make_config
 
+        env_cfg, latent_cfg, train_cfg = make_config(num_envs=3, device="cpu")
+        train_cfg["num_steps_per_env"] = 4
+        for part in ("actor", "critic"):
+            train_cfg[part]["hidden_dims"] = [16]
+        train_cfg["algorithm"].update(encoder_hidden_dims=[16], discriminator_hidden_dims=[16], discriminator_batch_size=8,
+                                      discriminator_updates=1, policy_window_buffer=12)
+        runner = AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None,
+                              device="cpu")
+        env, alg = runner.env, runner.alg
+        enc = lambda src: alg.encoder(alg.motion.windows(src[:, 0], src[:, 1], alg.encoder.window))  # noqa: E731
+        with torch.no_grad():
+            assert (env.latent_source[:, 0] >= 0).all()
+            torch.testing.assert_close(env.latents, enc(env.latent_source))  # each world's z is E of its window
+            obs = env.get_observations()
+            for _ in range(4):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+            idx = torch.arange(alg._policy_sources.shape[0])
+            stored = alg._policy_latents[idx].clone()
+            for p in alg.encoder.parameters():
+                p.add_(0.05 * torch.randn_like(p))  # E moves on, as it does between rollouts
+            now = alg._policy_latent_now(idx)
+            torch.testing.assert_close(now, enc(alg._policy_sources[idx]))
+            assert not torch.allclose(now, stored, atol=1e-3)
+
+    def test_a_new_run_starts_from_an_exported_llc(self, motion_lib, tmp_path):
         from anyskill.learning import AtomicRunner, train_llc
         from anyskill.learning.frozen_llc import FrozenLLC, export_llc, warm_start_from_export
         from anyskill.tasks.llc_calm import make_config

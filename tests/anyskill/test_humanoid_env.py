@@ -53,6 +53,25 @@ class TestReferenceStateInit:
         env.reset_to(torch.arange(N), st)
         np.testing.assert_allclose(env.obs_t.numpy(), _motion_obs(env, st), atol=2e-3)
 
+    def test_a_reference_start_lands_on_its_feet_without_a_kick(self, env, motion_lib):
+        """With the feet inside the floor (the data as it comes, ground_clearance=0) contact throws the root up
+        at ~0.7 m/s in the first step; lifted by the foot's clearance it starts level with the reference."""
+        names = ["h_t_market_customerbasket_idle_m_clipped.npz", "h_t_stand-idle-to-crouch-idle.npz", "h_amp_humanoid_walk.npz",
+                 "h_t_walk_normal_m.npz"]  # standing and walking starts (mid-motion frames kick for other reasons too)
+        clips = torch.tensor([motion_lib.clip_names.index(n) for n in names]).repeat(N // 4)
+        times = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5])
+        off, scale = wp.to_torch(env.action_offset), wp.to_torch(env.action_scale)
+
+        def kick(lift: float) -> float:
+            st = motion_lib.state_at(clips, times)
+            st.root_pos = st.root_pos + torch.tensor([0.0, 0.0, lift])
+            env.reset_to(torch.arange(N), st)
+            nxt = motion_lib.state_at(clips, times + 1 / 30)
+            env.step(((nxt.dof_pos - off) / scale).clamp(-1, 1))  # PD targets on the reference
+            return float((wp.to_torch(env.root_lin_vel)[:, 2] - nxt.root_lin_vel[:, 2]).abs().mean())
+
+        lifted, sunk = kick(0.0), kick(-float(motion_lib.ground_lift.min()))
+        assert lifted < 0.5 * sunk and sunk > 0.3, (lifted, sunk)
 
     def test_device_side_reset_samples_the_motion_lib_state(self, env, motion_lib):
         env.reset()

@@ -65,10 +65,29 @@ def test_root_state_and_velocities_are_the_data(lib, motions_dir):
     with np.load(motions_dir / WALK, allow_pickle=False) as z:
         raw = {k: z[k] for k in z.files}
     f = lib.clip_frames(c)
-    torch.testing.assert_close(f.root_pos, torch.as_tensor(raw["root_translation"]))
+    lift = torch.tensor([0.0, 0.0, float(lib.ground_lift[c])])
+    torch.testing.assert_close(f.root_pos, torch.as_tensor(raw["root_translation"]) + lift)
     torch.testing.assert_close(f.root_lin_vel, torch.as_tensor(raw["global_velocity"][:, 0]))
     torch.testing.assert_close(f.root_ang_vel, torch.as_tensor(raw["global_angular_velocity"][:, 0]))
     assert float(_angle(f.root_rot, torch.as_tensor(raw["local_rotation_xyzw"][:, 0])).max()) < 1e-3
+
+
+def test_clips_are_lifted_so_that_a_flat_foot_stands_on_the_floor(lib, motions_dir, spec):
+    """The data grounds the lowest joint (the ankle) at 1 mm; the foot box reaches 5 cm below it."""
+    foot = spec.body("right_foot").geoms[0]
+    assert spec.foot_clearance() == pytest.approx(foot.half_extents[2] - foot.pos[2]) == pytest.approx(0.05)
+    raw = MotionLib(motions_dir, spec, clips=[WALK], ground_clearance=0.0)
+    assert float(raw.ground_lift[0]) == 0.0 and float(raw.all_frames().body_pos[..., 2].min()) < 0.01
+    c = lib.clip_names.index(WALK)
+    assert float(lib.ground_lift[c]) == pytest.approx(spec.foot_clearance() - float(raw.all_frames().body_pos[..., 2].min()))
+    f = lib.clip_frames(c)
+    assert float(f.body_pos[..., 2].min()) == pytest.approx(spec.foot_clearance(), abs=1e-6)
+    torch.testing.assert_close(f.body_pos[..., :2], raw.all_frames().body_pos[..., :2])
+    high = MotionLib(motions_dir, spec, clips=[WALK], ground_clearance=-1.0)  # already clear of the floor: left alone
+    assert float(high.ground_lift[0]) == 0.0
+    from anyskill.rewards.pose_captioner import HEIGHT_ZERO  # the captioner measures heights from the lift
+
+    torch.testing.assert_close(lib.ground_lift, torch.full((lib.num_clips,), HEIGHT_ZERO), atol=1e-4, rtol=0)
 
 
 # ------------------------------------------------------------------------------------ kinematics
