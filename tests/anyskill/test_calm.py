@@ -167,6 +167,19 @@ class TestLatentEnv:
         torch.testing.assert_close(obs[:, -8:].norm(dim=-1), torch.ones(2))
 
 
+def _tiny_llc_config(*, num_envs: int, hidden: int, window_buffer: int):
+    """The LLC task's config with networks and batches small enough for a CPU test (4 steps per iteration)."""
+    from anyskill.tasks.llc_calm import make_config
+
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device="cpu")
+    train_cfg["num_steps_per_env"] = 4
+    for part in ("actor", "critic"):
+        train_cfg[part]["hidden_dims"] = [hidden]
+    train_cfg["algorithm"].update(encoder_hidden_dims=[16], discriminator_hidden_dims=[16], discriminator_batch_size=8,
+                                  discriminator_updates=1, policy_window_buffer=window_buffer)
+    return env_cfg, latent_cfg, train_cfg
+
+
 def test_the_shipped_llc_learned_the_clips_as_they_came():
     """Exported before MotionLib lifted the clips onto their soles: it is evaluated and driven on its own data."""
     from anyskill.learning.frozen_llc import FrozenLLC
@@ -244,14 +257,8 @@ class TestTinyTraining:
 
     def test_d_sees_the_policys_latents_as_the_current_encoder_puts_them(self, motion_lib):
         from anyskill.learning import AtomicRunner
-        from anyskill.tasks.llc_calm import make_config
 
-        env_cfg, latent_cfg, train_cfg = make_config(num_envs=3, device="cpu")
-        train_cfg["num_steps_per_env"] = 4
-        for part in ("actor", "critic"):
-            train_cfg[part]["hidden_dims"] = [16]
-        train_cfg["algorithm"].update(encoder_hidden_dims=[16], discriminator_hidden_dims=[16], discriminator_batch_size=8,
-                                      discriminator_updates=1, policy_window_buffer=12)
+        env_cfg, latent_cfg, train_cfg = _tiny_llc_config(num_envs=3, hidden=16, window_buffer=12)
         runner = AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None,
                               device="cpu")
         env, alg = runner.env, runner.alg
@@ -275,16 +282,9 @@ class TestTinyTraining:
     def test_a_new_run_starts_from_an_exported_llc(self, motion_lib, tmp_path):
         from anyskill.learning import AtomicRunner, train_llc
         from anyskill.learning.frozen_llc import FrozenLLC, export_llc, warm_start_from_export
-        from anyskill.tasks.llc_calm import make_config
 
         def tiny(hidden=32):
-            env_cfg, latent_cfg, train_cfg = make_config(num_envs=2, device="cpu")
-            train_cfg["num_steps_per_env"] = 4
-            for part in ("actor", "critic"):
-                train_cfg[part]["hidden_dims"] = [hidden]
-            train_cfg["algorithm"].update(encoder_hidden_dims=[16], discriminator_hidden_dims=[16], discriminator_batch_size=8,
-                                          discriminator_updates=1, policy_window_buffer=16)
-            return env_cfg, latent_cfg, train_cfg
+            return _tiny_llc_config(num_envs=2, hidden=hidden, window_buffer=16)
 
         def fresh_runner(cfgs):
             env_cfg, latent_cfg, train_cfg = cfgs
