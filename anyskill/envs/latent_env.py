@@ -6,8 +6,9 @@ It keeps the last ``disc_window`` feature rows of each world and, per step, hand
 the window that *ends in the state the step reached* — built from the rows before a reset,
 so the last transition of an episode pairs with its own history, never the next episode's
 first state — with the latent that produced it (``extras["disc_windows"]``,
-``extras["latents"]``, and the motion window it was encoded from, ``extras["latent_source"]``). ``extras["disc_valid"]`` is False for windows that still contain the
-padding of a fresh episode. The style reward comes from ``reward_fn(windows, latents)``,
+``extras["latents"]``) and the motion window that latent was encoded from
+(``extras["latent_source"]``: clip, start frame). ``extras["disc_valid"]`` is False for windows
+that still contain the padding of a fresh episode. The style reward comes from ``reward_fn(windows, latents)``,
 attached by the learner (zeros until then). With ``reference_rows`` attached (the learner's
 motion features), an episode started from a motion frame begins with that clip's preceding
 frames as its history, as CALM does, instead of copies of its first state: the first steps'
