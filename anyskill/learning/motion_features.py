@@ -54,19 +54,17 @@ class MotionFeatures:
         return (u * span).long().clamp_max(span - 1)
 
     def windows(self, clip_ids: Tensor, starts: Tensor, length: int) -> Tensor:
-        """(n, length, num_features) consecutive frames from ``starts``; frames past a clip's end repeat its last."""
+        """(n, length, num_features) consecutive frames from ``starts``; frames past a clip's end repeat its last,
+        frames before its start (negative ``starts``) its first."""
         offs = torch.arange(length, device=self.device)
-        frame = (starts[:, None] + offs[None, :]).minimum(self.clip_num_frames[clip_ids][:, None] - 1)
+        frame = (starts[:, None] + offs[None, :]).clamp(min=0).minimum(self.clip_num_frames[clip_ids][:, None] - 1)
         return self.features[self.clip_start[clip_ids][:, None] + frame]
 
     def rows_before(self, clip_ids: Tensor, times: Tensor, length: int) -> tuple[Tensor, Tensor]:
         """The ``length`` frames of each clip just before time ``times`` [s] (a reference start's past, oldest
         first; frames before the clip's start repeat its first) and how many of them are real (n,)."""
         end = torch.ceil(times * self.clip_fps[clip_ids] - 1e-4).long()  # the first frame at or after the time
-        count = end.clamp(0, length)
-        offs = torch.arange(-length, 0, device=self.device)
-        frame = (end[:, None] + offs[None, :]).clamp(min=0).minimum(self.clip_num_frames[clip_ids][:, None] - 1)
-        return self.features[self.clip_start[clip_ids][:, None] + frame], count
+        return self.windows(clip_ids, end - length, length), end.clamp(0, length)
 
     def sample_windows(self, n: int, length: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """(windows (n, length, F), clip_ids (n,), starts (n,)) drawn by clip weight, uniform in time."""
