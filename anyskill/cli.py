@@ -506,15 +506,26 @@ def _cmd_export_llc(args) -> None:
     print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB)")
 
 
-def _llc_fall_head_height(given: float | None, resumed_config: Path | None) -> float:
-    """train-llc's fall rule: ``given``, else the resumed run's own (its config.json), else 0.5 m
-    (``anyskill.envs.DOWN_HEAD_HEIGHT``: under the paper's 0.15 m the shipped LLC learned to lie on its side)."""
+def _resumed_run_config(path: Path) -> dict | None:
+    """A train-llc run's config.json, or None where the run has none."""
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError as e:
+        raise SystemExit(f"train-llc --resume: {path}: not JSON ({e})") from None
+
+
+def _llc_fall_head_height(given: float | None, resumed: dict | None, where: Path | None = None) -> float:
+    """train-llc's fall rule: ``given``, else the resumed run's own (``resumed``: its config.json, read from
+    ``where``), else 0.5 m (``anyskill.envs.DOWN_HEAD_HEIGHT``: under the paper's 0.15 m the shipped LLC learned
+    to lie on its side)."""
     recorded = None
-    if resumed_config is not None and resumed_config.is_file():
+    if resumed is not None:
         try:
-            recorded = json.loads(resumed_config.read_text())["env"]["min_body_height"]["head"]
-        except (KeyError, TypeError, ValueError) as e:
-            raise SystemExit(f"train-llc --resume: {resumed_config}: no env.min_body_height.head ({e!r})") from None
+            recorded = resumed["env"]["min_body_height"]["head"]
+        except (KeyError, TypeError) as e:
+            raise SystemExit(f"train-llc --resume: {where}: no env.min_body_height.head ({e!r})") from None
     if given is None:
         return 0.5 if recorded is None else float(recorded)
     if recorded is not None and given != recorded:
@@ -536,18 +547,19 @@ def _cmd_train_llc(args) -> None:
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     num_envs = args.num_envs or (4096 if device.startswith("cuda") else 16)
     run_dir = Path(args.run_dir)
-    fall = _llc_fall_head_height(args.fall_head_height, run_dir / "config.json" if args.resume else None)
+    saved = run_dir / "config.json"
+    resumed = _resumed_run_config(saved) if args.resume else None  # the run's own settings, read once
+    fall = _llc_fall_head_height(args.fall_head_height, resumed, saved)
     env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed, fall_head_height=fall)
     if args.save_interval:
         train_cfg["save_interval"] = args.save_interval
     if not args.resume:
         _set_aside(run_dir)
     overrides = args.set
-    if args.resume and overrides is None and (run_dir / "config.json").is_file():  # a resumed run keeps its --set
-        overrides = json.loads((run_dir / "config.json").read_text()).get("train", {}).get("overrides")
+    if resumed is not None and overrides is None:  # a resumed run keeps its --set
+        overrides = resumed.get("train", {}).get("overrides")
     train_cfg["overrides"] = apply_overrides(train_cfg, overrides or [])
-    saved = run_dir / "config.json"
-    clearance = _run_ground_clearance(json.loads(saved.read_text())) if args.resume and saved.is_file() else None
+    clearance = _run_ground_clearance(resumed) if resumed is not None else None
     motion_lib = MotionLib(device=device, ground_clearance=clearance)  # a resumed run goes on with its own clips
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
                        resume=args.resume, max_seconds=_seconds(args.max_minutes), init_from=args.init_from)

@@ -28,16 +28,18 @@ def test_the_fall_head_height_sets_the_head_threshold_only():
 def test_train_llc_falls_at_half_a_metre_unless_told_and_a_resumed_run_keeps_its_rule(tmp_path, capsys):
     import json
 
-    from anyskill.cli import _llc_fall_head_height
+    from anyskill.cli import _llc_fall_head_height, _resumed_run_config
     from anyskill.envs import DOWN_HEAD_HEIGHT
 
     assert _llc_fall_head_height(None, None) == DOWN_HEAD_HEIGHT  # the CLI spells it out to stay import-light
     assert _llc_fall_head_height(0.15, None) == 0.15
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"env": {"min_body_height": {"head": 0.15, "torso": 0.15}}}))
-    assert _llc_fall_head_height(None, config) == 0.15
-    assert _llc_fall_head_height(None, tmp_path / "missing.json") == DOWN_HEAD_HEIGHT
-    assert _llc_fall_head_height(0.4, config) == 0.4 and "replaces the 0.15 m" in capsys.readouterr().out
+    assert _llc_fall_head_height(None, _resumed_run_config(config), config) == 0.15
+    missing = tmp_path / "missing.json"
+    assert _llc_fall_head_height(None, _resumed_run_config(missing), missing) == DOWN_HEAD_HEIGHT
+    assert _llc_fall_head_height(0.4, _resumed_run_config(config), config) == 0.4
+    assert "replaces the 0.15 m" in capsys.readouterr().out
     config.write_text(json.dumps({"env": {}}))
     with pytest.raises(SystemExit, match="min_body_height"):
-        _llc_fall_head_height(None, config)
+        _llc_fall_head_height(None, _resumed_run_config(config), config)
