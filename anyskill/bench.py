@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import platform
 import time
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -286,12 +287,15 @@ def seconds_to_plateau(history: list[tuple[float, int, float]], *, fraction: flo
 
 def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", clip_checkpoint: str | None = None,
                num_envs: int | None = None, iterations: int = 300, max_seconds: float | None = None,
-               projection: bool = False, device: str | None = None, run_dir=None, init: str = "best-clip",
-               compile_scorer: bool = False) -> dict:
+               projection: bool = False, projection_warmup: int | None = None, device: str | None = None,
+               run_dir=None, init: str = "best-clip", compile_scorer: bool = False) -> dict:
     """One train-text run timed: HLC and LLC steps/s over training (updates included) and the wall
     time to the similarity plateau (``seconds_to_plateau``; ``screening_seconds`` of ``init``'s clip
-    screening come before it, as in train-text); with ``projection``, a fifth of the iterations score
-    with the real scorer before the state-projection MLP takes over."""
+    screening come before it, as in train-text); with ``projection``, ``projection_warmup`` iterations
+    (default: a fifth of ``iterations``) score with the real scorer before the state-projection MLP
+    takes over, and ``projection_phase`` times the iterations after it (drift checks and refits included)
+    and the HLC step with the fitted MLP as the scorer. A ``max_seconds`` that ends the run before the
+    warm-up does is an error: its numbers would be the real scorer's."""
     import tempfile
 
     from .learning.train_text import (build_text_env, choose_initial_latent, default_projection_warmup,
@@ -302,11 +306,17 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
                                             compile_scorer=compile_scorer)
     cfg = make_hlc_train_cfg()
     z0, screening = choose_initial_latent(env, init)
+    warmup = (projection_warmup or default_projection_warmup(iterations)) if projection else None
     with tempfile.TemporaryDirectory() as tmp:
-        runner = train_text(env, cfg, run_dir or tmp, iterations=iterations, progress=False, max_seconds=max_seconds,
-                            projection_warmup=default_projection_warmup(iterations) if projection else None,
-                            init_latent=z0)
-    hist = runner.text_history
+        out_dir = Path(run_dir or tmp)
+        runner = train_text(env, cfg, out_dir, iterations=iterations, progress=False, max_seconds=max_seconds,
+                            projection_warmup=warmup, init_latent=z0)
+        hist = runner.text_history
+        if projection and len(hist) <= warmup:
+            raise ValueError(f"bench-text --projection: the run ended after {len(hist)} iterations, inside the "
+                             f"{warmup}-iteration warm-up with the real scorer, so the projection never scored: "
+                             "give more --max-minutes or a smaller --projection-warmup")
+        phase = _projection_phase(env, runner, out_dir / "projection.pt", warmup, cfg) if projection else None
     seconds = hist[-1][0]
     hlc_steps = len(hist) * cfg["num_steps_per_env"] * env.num_envs
     dev = env.env.wp_device
@@ -329,7 +339,30 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
         "similarity_start": round(hist[0][2], 4),
         "similarity_end": round(sum(h[2] for h in hist[-10:]) / len(hist[-10:]), 4),
         "ms_per_hlc_step": breakdown,
+        **({"projection_warmup": warmup, "projection_phase": phase} if projection else {}),
     }
+
+
+def _projection_phase(env, runner, projection_file: Path, warmup: int, cfg: dict) -> dict:
+    """The iterations after the projection took over (``text_history`` from ``warmup`` on: training on the
+    MLP with its drift checks and refits) and one HLC step's parts with the fitted MLP as the scorer."""
+    from .rewards.state_projection import ProjectionScorer, StateProjection
+
+    hist = runner.text_history
+    steps = (len(hist) - warmup) * cfg["num_steps_per_env"] * env.num_envs
+    seconds = hist[-1][0] - hist[warmup - 1][0]
+    state = torch.load(projection_file, map_location=env.device)
+    weights = [v for k, v in state.items() if k.startswith("net.") and k.endswith("weight")]
+    model = StateProjection(state["mean"].numel(), weights[-1].shape[0], [w.shape[0] for w in weights[:-1]])
+    model.load_state_dict(state)
+    real = env.scorer
+    env.scorer = ProjectionScorer(model.to(env.device).eval(), real, inputs=lambda _: env.get_observations()["policy"])
+    try:
+        breakdown = hlc_step_breakdown(env, runner)
+    finally:
+        env.scorer = real
+    return {"iterations": len(hist) - warmup, "seconds": round(seconds, 1),
+            "hlc_steps_per_s": round(steps / seconds), "ms_per_hlc_step": breakdown}
 
 
 @torch.no_grad()

@@ -398,17 +398,23 @@ def _cmd_bench_render(args) -> None:
 def _cmd_bench_text(args) -> None:
     from .bench import bench_text
 
-    results = [bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
-                          num_envs=args.num_envs, iterations=args.iterations,
-                          max_seconds=_seconds(args.max_minutes),
-                          projection=projection, device=args.device, init=args.init,
-                          compile_scorer=args.compile_scorer)
-               for projection in ((False, True) if args.compare_projection else (args.projection,))]
-    for r in results:
-        print(json.dumps(r), flush=True)
+    results = []
+    for projection in ((False, True) if args.compare_projection else (args.projection,)):
+        warmup = args.projection_warmup
+        if projection and warmup is None and results and args.max_minutes is not None:
+            warmup = max(1, results[0]["iterations"] // 5)  # a fifth of what the same budget ran without it
+        results.append(bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
+                                  num_envs=args.num_envs, iterations=args.iterations,
+                                  max_seconds=_seconds(args.max_minutes), projection=projection,
+                                  projection_warmup=warmup, device=args.device, init=args.init,
+                                  compile_scorer=args.compile_scorer))
+        print(json.dumps(results[-1]), flush=True)
     out = {"benchmark": "text", "results": results}
-    if len(results) == 2:
-        out["projection_speedup_steps_per_s"] = round(results[1]["hlc_steps_per_s"] / results[0]["hlc_steps_per_s"], 2)
+    if len(results) == 2:  # the paper's speed-up: training on the MLP against training on the real scorer
+        plain, proj = results
+        out["projection_speedup_steps_per_s"] = round(proj["projection_phase"]["hlc_steps_per_s"]
+                                                      / plain["hlc_steps_per_s"], 2)
+        out["projection_speedup_whole_run"] = round(proj["hlc_steps_per_s"] / plain["hlc_steps_per_s"], 2)
     print(json.dumps(out, indent=2))
     if args.out:
         write_json_atomic(out, args.out)
@@ -709,6 +715,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--max-minutes", type=float, default=None)
     p.add_argument("--projection", action="store_true", help="train on the state-projection MLP after a warm-up")
     p.add_argument("--compare-projection", action="store_true", help="run without and with the projection, same settings")
+    p.add_argument("--projection-warmup", type=int, default=None,
+                   help="iterations with the real scorer before the projection (default: a fifth of --iterations, or "
+                        "with --compare-projection and --max-minutes a fifth of what the first run reached)")
     _add_compile_arg(p)
     _add_init_arg(p)
     p.add_argument("--device", default=None)
