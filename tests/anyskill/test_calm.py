@@ -180,12 +180,19 @@ def _tiny_llc_config(*, num_envs: int, hidden: int, window_buffer: int):
     return env_cfg, latent_cfg, train_cfg
 
 
-def test_the_shipped_llc_learned_the_clips_as_they_came():
-    """Exported before MotionLib lifted the clips onto their soles: it is evaluated and driven on its own data."""
+def test_the_shipped_llc_records_the_clips_it_learned_and_an_older_export_reads_as_unlifted(tmp_path):
+    """An LLC is evaluated and driven on its own data: the shipped one learned the clips lifted onto their soles;
+    an export written before MotionLib lifted them (no ``ground_clearance`` key) loads as unlifted."""
     from anyskill.learning.frozen_llc import FrozenLLC
+    from anyskill.asset import load_humanoid_spec
     from anyskill.paths import REPO_ROOT
 
-    assert FrozenLLC(REPO_ROOT / "models" / "llc_default.pt").ground_clearance == 0.0
+    shipped = REPO_ROOT / "models" / "llc_default.pt"
+    assert FrozenLLC(shipped).ground_clearance == pytest.approx(load_humanoid_spec().foot_clearance(), abs=1e-6)
+    blob = torch.load(shipped, map_location="cpu", weights_only=False)
+    del blob["ground_clearance"]
+    torch.save(blob, tmp_path / "old.pt")
+    assert FrozenLLC(tmp_path / "old.pt").ground_clearance == 0.0
 
 
 class TestTinyTraining:
