@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 from typing import Mapping
 
-__all__ = ["read_json_entry", "write_json_atomic"]
+__all__ = ["read_json_entry", "temporary_beside", "write_json_atomic"]
 
 
 def write_json_atomic(data, path: str | Path, *, default=None) -> None:
@@ -23,6 +23,13 @@ def write_json_atomic(data, path: str | Path, *, default=None) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, default=default) + "\n")
     os.replace(tmp, path)
+
+
+def temporary_beside(path: str | Path) -> Path:
+    """A temporary name beside ``path`` with its suffix (writers that pick the format from it, GIF or
+    PNG): write there, then ``os.replace`` it onto ``path``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.tmp{path.suffix}")
 
 
 def read_json_entry(source: str | Path | Mapping, key: str, kind: type, what: str):

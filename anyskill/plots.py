@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+from .atomic_io import temporary_beside
 
 __all__ = ["read_scalars", "plot_scalars"]
 
@@ -43,6 +46,8 @@ def plot_scalars(log_dir: str | Path, tags: list[str], out: str | Path, *, title
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    tmp = temporary_beside(out)  # an earlier run's curves stay whole if this one is cut mid-write
+    fig.savefig(tmp, dpi=110)
     plt.close(fig)
+    os.replace(tmp, out)
     return out

@@ -119,7 +119,11 @@ class HLCEnv(VecEnv):
 
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
+        """HLC steps into the episode; the humanoid env's counter (LLC steps), which times the episode
+        out, follows, so rsl-rl's ``init_at_random_ep_len`` spreads the time-outs."""
         self._episode_length.copy_(value)
+        llc = (value.to(self.device).long() * self.cfg_hlc.llc_steps).clamp(0, self.env.max_episode_length - 1)
+        self.env.episode_length_buf = llc.to(self.env.episode_length_buf.dtype)
 
     def _similarity(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(agent features (N, D) unit, cosine to the text (N,))."""

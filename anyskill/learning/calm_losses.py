@@ -23,13 +23,15 @@ def ternary_discriminator_loss(logit_real: Tensor, logit_policy: Tensor, logit_m
     """BCE with real -> 1, policy and mismatched -> 0; the two fake terms weigh half each. Returns (loss, accuracies)."""
     real = F.binary_cross_entropy_with_logits(logit_real, torch.ones_like(logit_real))
     policy = F.binary_cross_entropy_with_logits(logit_policy, torch.zeros_like(logit_policy))
-    mismatch = F.binary_cross_entropy_with_logits(logit_mismatch, torch.zeros_like(logit_mismatch))
+    # no mismatched pairs (every rolled pair from one clip: a one-clip library) -> no term, not a NaN
+    mismatch = (F.binary_cross_entropy_with_logits(logit_mismatch, torch.zeros_like(logit_mismatch))
+                if logit_mismatch.numel() else logit_real.sum() * 0.0)
     loss = real + 0.5 * (policy + mismatch)
     with torch.no_grad():
         acc = {
             "acc_real": (logit_real > 0).float().mean(),
             "acc_policy": (logit_policy < 0).float().mean(),
-            "acc_mismatch": (logit_mismatch < 0).float().mean(),
+            "acc_mismatch": (logit_mismatch < 0).float().mean() if logit_mismatch.numel() else torch.ones_like(real),
         }
     return loss, acc
 

@@ -113,8 +113,10 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     base, ml, feats, enc = env.env, env.env.motion_lib, alg.motion, alg.encoder
     hz = base.cfg.sim.control_hz
     n = env.num_envs
+    gen = torch.Generator(device=feats.device).manual_seed(0)  # the same latents for every evaluation
+    base.restart_reset_sampling(0)
     with torch.inference_mode():
-        windows, win_clips, win_starts = feats.sample_windows(n, enc.window)
+        windows, win_clips, win_starts = feats.sample_windows(n, enc.window, gen)
         z_random = enc(windows)
     episode_steps = int(round(episode_seconds * hz))
     _, _, fell, ended_down = _fixed_latent_rollout(runner, z_random, episode_steps)
@@ -146,7 +148,10 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
                 t = min(len(frames), steps)
                 videos.append((ml.clip_names[c], torch.stack([frames[:t], bodies[:t, j]], dim=1).cpu()))
     sim = F.normalize(torch.cat(z_made), dim=-1) @ z_clip.T  # (C, C): produced vs commanded latents
-    rank = (sim > sim.diagonal()[:, None]).sum(-1)  # how many clips beat the commanded one
+    # how many other clips score at least as high as the commanded one (a tie is a miss: a collapsed
+    # encoder, every latent alike, must not score 100%)
+    rank = (sim >= sim.diagonal()[:, None]).sum(-1) - 1
+    stood = ~torch.tensor(clip_fell, dtype=torch.bool, device=rank.device)
     metrics = {
         "num_worlds": n,
         "episode_seconds": episode_seconds,
@@ -158,6 +163,9 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "num_clips": num_clips,
         "top1_retrieval": float((rank < 1).float().mean()),
         "top5_retrieval": float((rank < 5).float().mean()),
+        # a rollout that fell was reset to another start before its last frames were encoded: a miss here
+        "top1_retrieval_falls_as_miss": float(((rank < 1) & stood).float().mean()),
+        "top5_retrieval_falls_as_miss": float(((rank < 5) & stood).float().mean()),
         "chance_top1": 1.0 / num_clips,
         "fidelity_fall_rate": sum(clip_fell) / num_clips,  # of the fidelity rollouts: each clip's own start and latent
         "fidelity_down_rate": sum(clip_down) / num_clips,

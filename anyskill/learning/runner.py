@@ -29,9 +29,15 @@ class AtomicRunner(OnPolicyRunner):
     """OnPolicyRunner whose checkpoints appear whole or not at all."""
 
     def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's save, written to a temporary name and renamed; a logger that uploads models (wandb,
+        neptune) is handed the final name."""
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = infos
         tmp = f"{path}.tmp"
-        super().save(tmp, infos)
+        torch.save(saved, tmp)
         os.replace(tmp, path)
+        self.logger.save_model(path, self.current_learning_iteration)
 
 
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
@@ -103,6 +109,8 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
         runner.load(str(ckpt), map_location=env.device)
         runner.current_learning_iteration += 1
         print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})")
+    if init_from is not None or ckpt is not None:
+        env.reset()  # the latents drawn when CALM attached came from an untrained encoder: draw them from the loaded one
     # the policy warm-up counts the run's first updates, not this call's: a resumed run holds only what is left
     runner.alg.policy_warmup_updates = max(0, runner.alg.policy_warmup_updates - runner.current_learning_iteration)
     if runner.alg.policy_warmup_updates:
@@ -119,7 +127,7 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     runner.alg.deadline = None if max_seconds is None else time.time() + max_seconds
     start_it = runner.current_learning_iteration
     try:
-        runner.learn(iterations, init_at_random_ep_len=ckpt is None)
+        runner.learn(iterations, init_at_random_ep_len=True)  # a resumed run's env is new too: all in lockstep
     except TimeBudgetReached:  # every rank reaches its deadline at the same iteration boundary
         path = _save_finished(runner, start_it, run_dir)
         if path is not None:

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from ..atomic_io import write_json_atomic
+from ..atomic_io import temporary_beside, write_json_atomic
 
 if TYPE_CHECKING:
     from ..envs import HLCConfig
@@ -186,9 +186,10 @@ def _clip_first_latents(env) -> tuple[torch.Tensor, torch.Tensor]:
     return clips, torch.stack([torch.nonzero(clip_ids == c)[0, 0] for c in clips])
 
 
-def _hold_latents(env, latent_index: torch.Tensor, steps: int | None = None, progress: str | None = None) -> dict:
+def _hold_latents(env, latent_index: torch.Tensor, steps: int | None = None, progress: str | None = None,
+                  starts: int = 0) -> dict:  # fmt: skip
     """Slot i holds ``env.llc_latents[latent_index[i]]`` for a whole episode (:func:`run_text_episode`,
-    ``steps`` long), in batches of the env's worlds (a batch's spare worlds repeat its first latent
+    ``steps`` long, from the start family ``starts``), in batches of the env's worlds (a batch's spare worlds repeat its first latent
     and are dropped); returns each slot's ``score``, ``score_falls_as_zero``, ``lengths`` and ``fell``.
     ``progress``: a progress bar over the batches with that title."""
     from tqdm import tqdm
@@ -198,10 +199,15 @@ def _hold_latents(env, latent_index: torch.Tensor, steps: int | None = None, pro
     for lo in tqdm(range(0, len(latent_index), n), desc=progress, unit="batch", disable=progress is None):
         idx = latent_index[lo : lo + n]
         z = env.llc_latents[torch.cat([idx, idx[:1].expand(n - len(idx))])]
-        ep = run_text_episode(env, lambda obs, step: z, steps=steps)
+        ep = run_text_episode(env, lambda obs, step: z, steps=steps, starts=starts)
         for key in keys:
             parts[key].append(ep[key][: len(idx)])
     return {key: torch.cat(v) for key, v in parts.items()}
+
+
+SCREENING_STARTS = 200_000
+"""Reset-RNG offset of the starts :func:`screen_clip_latents` scores the clip latents on (neither the
+reported scores' starts, offset 0, nor the selection's)."""
 
 
 @torch.no_grad()
@@ -209,14 +215,16 @@ def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict
     """Score every clip's first LLC latent for the env's text: world w holds clip w mod K's latent
     for ``hlc_steps`` HLC steps (several starts per clip when there are more worlds than clips;
     batches of worlds when fewer); a clip's score is its worlds' mean of 100 x similarity with the
-    steps after a fall as 0, so a latent that falls cannot win. The env is reset afterwards.
+    steps after a fall as 0, so a latent that falls cannot win. The starts are
+    :data:`SCREENING_STARTS`: the screened latent can be the policy a run keeps, so it is not picked
+    on the starts its reported score is measured on. The env is reset afterwards.
 
     Returns ``best_latent`` (D,), ``best_clip`` (name), ``best_score``, ``hlc_steps``,
     ``starts_per_clip`` and ``top`` (the five best clips with their scores)."""
     clips, firsts = _clip_first_latents(env)
     k = len(firsts)
     reps = max(1, env.num_envs // k)
-    held = _hold_latents(env, firsts.repeat(reps), steps=hlc_steps,  # slot r * k + c: clip c, start r
+    held = _hold_latents(env, firsts.repeat(reps), steps=hlc_steps, starts=SCREENING_STARTS,  # slot r * k + c: clip c, start r
                          progress=f"screening {k} clip latents" if progress else None)
     scores = held["score_falls_as_zero"].view(reps, k).mean(0)
     env.reset()
@@ -254,6 +262,15 @@ SELECTION_STARTS = 100_000
 the reported scores (offset 0), so those do not measure the very thing the pick maximised."""
 
 
+def _restart_episode_sums(runner) -> None:
+    """After every world was reset outside rsl-rl's rollout: its logger's running episode sums start over
+    (else the episodes cut by the reset are logged joined to the next ones)."""
+    log = runner.logger
+    for name in ("cur_reward_sum", "cur_episode_length", "cur_ereward_sum", "cur_ireward_sum"):
+        if isinstance(getattr(log, name, None), torch.Tensor):
+            getattr(log, name).zero_()
+
+
 class PolicySelection:
     """Keeps the actor that scores best with the steps after a fall as 0 (a deterministic episode from
     :data:`SELECTION_STARTS`) among the initial policy and every ``every``-th iteration's.
@@ -282,6 +299,7 @@ class PolicySelection:
             hlc_env.scorer = current
             base.restart_reset_sampling(position)  # training's starts go on as if nothing happened
             hlc_env.reset()
+            _restart_episode_sums(runner)
         score = float(ep["score_falls_as_zero"].mean())
         self.history.append({"iteration": iteration, "score_falls_as_zero": round(score, 3),
                              "fall_rate": float(ep["fell"].float().mean()),
@@ -326,18 +344,22 @@ class _ChunkedLearn:
         self.runner, self.hlc_env, self.run_dir, self.total, self.selection = runner, hlc_env, run_dir, iterations, selection
         self.done = done  # iterations finished (a resumed run starts with its checkpoint's)
         self.extra: Path | None = None  # the newest piece's checkpoint off save_interval, kept for --resume
+        self.lockstep = True  # every world was just reset (a new env, or a selection)
 
-    def __call__(self, n: int, init_at_random_ep_len: bool = False) -> None:
+    def __call__(self, n: int) -> None:
         while n > 0:
             k = n if self.selection is None else min(n, self.selection.every - self.done % self.selection.every)
             if self.done:
                 self.runner.current_learning_iteration += 1
-            self.runner.learn(k, init_at_random_ep_len=init_at_random_ep_len and self.done == 0)
+            # worlds in lockstep would all time out in the same rollout step: spread their episode lengths
+            self.runner.learn(k, init_at_random_ep_len=self.lockstep)
+            self.lockstep = False
             self.done += k
             n -= k
             self.keep_newest(self.runner.current_learning_iteration)  # rsl-rl saved it
             if self.selection is not None and self.done % self.selection.every == 0:
                 self.selection(self.runner, self.hlc_env, self.done, self.run_dir)
+                self.lockstep = True
 
     def keep_newest(self, it: int) -> None:
         """``model_<it>.pt`` was just saved: drop the previous checkpoint off ``save_interval`` (one is
@@ -484,7 +506,7 @@ def _learn_phases(runner, hlc_env, learn: _ChunkedLearn, iterations: int, projec
     run_dir = learn.run_dir
     if not projection_warmup:
         if iterations > 0:
-            learn(iterations, init_at_random_ep_len=True)
+            learn(iterations)
         return
     from ..rewards.state_projection import CollectingScorer, ProjectionScorer, fit_state_projection
 
@@ -494,7 +516,7 @@ def _learn_phases(runner, hlc_env, learn: _ChunkedLearn, iterations: int, projec
     inputs = lambda env: hlc_env.get_observations()["policy"]  # noqa: E731
     collector = CollectingScorer(real_scorer, inputs=inputs)
     hlc_env.scorer = collector
-    learn(warm, init_at_random_ep_len=True)
+    learn(warm)
     model, stats = fit_state_projection(*collector.pairs())
     fits = [{"iteration": runner.current_learning_iteration, **stats}]
     print(f"state projection fitted on {stats['pairs']} pairs: validation cosine {stats['val_cosine']:.3f}")
@@ -534,7 +556,8 @@ def run_text_episode(env, act, *, record: bool = False, similarity_termination: 
     fixed family of start states (0: the one every reported score uses; see :data:`SELECTION_STARTS`).
 
     Returns per-world ``score`` (100 x mean cosine to the text over the episode's HLC steps, the
-    start included), ``score_falls_as_zero`` (the same sum over the full length: the steps after
+    start included; not the step a world finished in, a fall or the time-out, whose state is already
+    the next episode's start), ``score_falls_as_zero`` (the same sum over the full length: the steps after
     a fall count as 0, so falling early cannot raise it), ``lengths`` (HLC steps), ``num_frames`` (of
     ``frames``, those of the episode), ``fell`` (bool), ``similarity`` (N, steps + 1), ``score_down_as_zero``
     (as ``score_falls_as_zero``, the steps spent down counted as 0 too: comparable between runs trained
@@ -580,11 +603,15 @@ def _run_text_episode(env, act, record: bool, steps: int | None = None, starts: 
     downs += [fell.clone()] * (length - len(downs))  # every world finished early: the rest counts as the falls do
     downs = torch.stack(downs, dim=1)
     sim = torch.stack(sims, dim=1)
-    valid = torch.arange(sim.shape[1], device=sim.device)[None, :] <= lengths[:, None]
+    # similarity after step t is sims[t]; a world that finished in step t was reset in it, so its
+    # sims[t] is of the next episode's start: scored are sims[0 .. lengths - 1], or up to sims[lengths]
+    # for a world still in its episode when the run stopped (``steps`` short of the full length)
+    valid = torch.arange(sim.shape[1], device=sim.device)[None, :] < (lengths + alive.long())[:, None]
+    full = length + int(length < int(env.max_episode_length))  # samples of a world that never fell
     total = 100.0 * (sim * valid).sum(1)
     up = torch.cat((torch.ones_like(downs[:, :1]), ~downs), dim=1)[:, : sim.shape[1]] & valid  # (N, steps + 1)
-    out = {"score": total / valid.sum(1), "score_falls_as_zero": total / (length + 1),
-           "score_down_as_zero": 100.0 * (sim * up).sum(1) / (length + 1),
+    out = {"score": total / valid.sum(1), "score_falls_as_zero": total / full,
+           "score_down_as_zero": 100.0 * (sim * up).sum(1) / full,
            "lengths": lengths, "num_frames": num_frames, "fell": fell, "similarity": sim,
            "time_down": downs.float().mean(1), "ended_down": fell | downs[:, -ENDED_DOWN_STEPS:].all(1)}
     if record:
@@ -704,7 +731,9 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         t_end = int(ep["num_frames"][best])  # frames after it are of the next episode
         images = [renderer.render_poses(frames[best, t : t + 64]).clone() for t in range(0, t_end, 64)]
         video = (torch.cat(images)[:t_end].clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
-        imageio.mimsave(out_dir / "best_episode.gif", list(video), duration=1000.0 / fps, loop=0)
+        tmp = temporary_beside(out_dir / "best_episode.gif")
+        imageio.mimsave(tmp, list(video), duration=1000.0 / fps, loop=0)
+        os.replace(tmp, out_dir / "best_episode.gif")
     logs = Path(runner.logger.log_dir) if runner.logger.log_dir else None
     if logs is not None and any(logs.glob("events.out.tfevents*")):
         try:

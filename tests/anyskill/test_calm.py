@@ -62,6 +62,15 @@ class TestLosses:
         assert good.item() < 1e-3 < 10.0 < bad.item()
         assert acc["acc_real"] == 0 and acc["acc_policy"] == 0 and acc["acc_mismatch"] == 0
 
+    def test_ternary_loss_without_mismatched_pairs_is_the_other_two_terms(self):
+        # a one-clip library: every rolled pair is of the same clip, so no mismatch term (not a NaN)
+        real, policy = torch.full((4,), 1.0, requires_grad=True), torch.full((4,), -2.0)
+        loss, acc = L.ternary_discriminator_loss(real, policy, torch.zeros(0))
+        want = torch.nn.functional.softplus(torch.tensor(-1.0)) + 0.5 * torch.nn.functional.softplus(torch.tensor(-2.0))
+        torch.testing.assert_close(loss.detach(), want)
+        loss.backward()
+        assert torch.isfinite(real.grad).all() and acc["acc_mismatch"] == 1
+
 
 class TestNetworks:
     def test_encoder_outputs_unit_latents(self):
@@ -233,6 +242,8 @@ class TestTinyTraining:
         per_clip = metrics["per_clip"]
         assert [c["clip"] for c in per_clip] == list(motion_lib.clip_names) and all(1 <= c["rank"] <= 3 for c in per_clip)
         assert metrics["top1_retrieval"] == pytest.approx(sum(c["rank"] == 1 for c in per_clip) / 3)
+        assert metrics["top1_retrieval_falls_as_miss"] == pytest.approx(sum(c["rank"] == 1 and not c["fell"] for c in per_clip) / 3)
+        assert metrics["top5_retrieval_falls_as_miss"] == pytest.approx(1 - metrics["fidelity_fall_rate"])
         assert metrics["fidelity_down_rate"] == sum(c["ended_down"] for c in per_clip) / 3 >= metrics["fidelity_fall_rate"]
         for name in ("eval.json", "llc_grid.gif", "curves.png"):
             assert (tmp_path / "eval" / name).stat().st_size > 0
@@ -323,6 +334,22 @@ class TestTinyTraining:
         assert int(c_norm.count) == int(a_norm.count) > 0
         with pytest.raises(ValueError, match="actor mlp"):
             warm_start_from_export(fresh_runner(tiny(hidden=24)), path)
+
+        # the latents training starts with come from the loaded encoder (not the untrained one CALM attached
+        # with), and the episode lengths are spread
+        seen = {}
+
+        def look(self, n, init_at_random_ep_len=False):
+            env, alg = self.env, self.alg
+            src = env.latent_source
+            with torch.no_grad():
+                z = alg.encoder(alg.motion.windows(src[:, 0], src[:, 1], alg.encoder.window))
+            seen.update(gap=float((z - env.latents).abs().max()), spread=init_at_random_ep_len)
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(AtomicRunner, "learn", look)
+            train_llc(*tiny(), tmp_path / "look", iterations=1, motion_lib=motion_lib, progress=False, init_from=path)
+        assert seen["gap"] < 1e-5 and seen["spread"]
 
         run = tmp_path / "run"
         runner = train_llc(*tiny(), run, iterations=1, motion_lib=motion_lib, progress=False, init_from=path)

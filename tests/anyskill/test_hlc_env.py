@@ -60,6 +60,14 @@ class TestHLCEnv:
         assert llc.calls == 5 and env.max_episode_length == 60
         torch.testing.assert_close(llc.seen[0].norm(dim=-1), torch.ones(N))
 
+    def test_random_episode_lengths_reach_the_humanoid_env_that_times_episodes_out(self, base):
+        env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall")
+        env.episode_length_buf = torch.tensor([0, 7, 59])  # what rsl-rl's init_at_random_ep_len writes
+        assert env.episode_length_buf.tolist() == [0, 7, 59]
+        assert base.episode_length_buf.tolist() == [0, 35, 295]  # LLC steps
+        _, _, done, extras = env.step(torch.ones(N, D))
+        assert done.tolist() == [False, False, True] and extras["time_outs"].tolist() == [False, False, True]
+
     def test_manifold_temperature_hands_the_llc_a_soft_nearest_latent(self, base):
         llc = CountingLLC()  # latents: the D axes
         action = torch.zeros(N, D)

@@ -200,9 +200,39 @@ def test_selection_puts_the_reset_sampling_back(tmp_path):
     env = _stand_in_env(2, episode_length=10)
     runner = AtomicRunner(env, _tiny_cfg(2, save_interval=100, hidden=8), log_dir=None, device="cpu")
     env.env.restart_reset_sampling(7)
+    runner.logger.cur_episode_length += 5  # rsl-rl's running sums of the episodes the selection's reset cuts
+    runner.logger.cur_reward_sum += 1.0
     PolicySelection(1, env.scorer)(runner, env, 0, tmp_path)
     # where training was, plus the one reset that hands training fresh starts after the episode
     assert env.env.reset_sampling_position() == 8 and SELECTION_STARTS > 8
+    assert (runner.logger.cur_episode_length == 0).all() and (runner.logger.cur_reward_sum == 0).all()
+
+
+def test_episode_lengths_are_spread_whenever_every_world_was_just_reset(tmp_path):
+    from anyskill.learning.train_text import _ChunkedLearn
+
+    class Runner:  # records how rsl-rl's learn was asked to start
+        cfg, current_learning_iteration, calls = {"save_interval": 1}, 0, []
+
+        def learn(self, n, init_at_random_ep_len=False):
+            self.calls.append((n, init_at_random_ep_len))
+            self.current_learning_iteration += n - 1
+
+    class Selection:  # resets every world, as PolicySelection does
+        every = 2
+
+        def __call__(self, *args):
+            pass
+
+    runner = Runner()
+    _ChunkedLearn(runner, None, tmp_path, 5, Selection())(5)
+    # pieces end at the selections; each after one (and the first) starts in lockstep
+    assert runner.calls == [(2, True), (2, True), (1, True)]
+    runner.calls.clear()
+    learn = _ChunkedLearn(runner, None, tmp_path, 5, None)
+    learn(2)  # e.g. the projection's warm-up, then training on it: no reset in between
+    learn(3)
+    assert runner.calls == [(2, True), (3, False)]
 
 
 def test_actor_mean_init_scale_shrinks_the_output_layer(tmp_path):
@@ -463,9 +493,26 @@ def test_a_fall_scores_zero_for_the_rest_of_the_episode_in_the_falls_as_zero_sco
     env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
     ep = run_text_episode(env, lambda obs, step: torch.ones(2, D))
     assert ep["fell"].all() and (ep["lengths"] < env.max_episode_length).all()
-    alive = ep["lengths"].float() + 1  # the start and every step up to the fall
-    torch.testing.assert_close(ep["score_falls_as_zero"], ep["score"] * alive / (env.max_episode_length + 1))
+    alive = ep["lengths"].float()  # the start and every step before the one it fell (and was reset) in
+    # of the full length's samples, a world that never falls scores as many: the time-out's step is reset too
+    torch.testing.assert_close(ep["score_falls_as_zero"], ep["score"] * alive / env.max_episode_length)
     assert (ep["score_falls_as_zero"] < ep["score"]).all()
+
+
+def test_the_step_an_episode_ends_in_is_not_scored_its_state_is_the_next_start():
+    # zero LLC actions from rest, no fall rule: the humanoid sinks for 2 s, then times out and is reset
+    # standing, so the similarity after the last step (head height) is the next episode's, high again
+    base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu"), reset_mode="default",
+                                 min_body_height={}, episode_length=60))  # fmt: skip
+    env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(early_termination=False))
+    ep = run_text_episode(env, lambda obs, step: torch.ones(2, D))
+    sim, n = ep["similarity"], env.max_episode_length
+    assert (ep["lengths"] == n).all() and sim.shape[1] == n + 1
+    assert (sim[:, n] > sim[:, n - 1] + 0.05).all()  # the reset state stands again
+    torch.testing.assert_close(ep["score"], 100.0 * sim[:, :n].mean(1))
+    torch.testing.assert_close(ep["score_falls_as_zero"], ep["score"])  # never fell: nothing counted as 0
+    short = run_text_episode(env, lambda obs, step: torch.ones(2, D), steps=4)  # still in the episode at the end
+    torch.testing.assert_close(short["score"], 100.0 * short["similarity"][:, :5].mean(1))
 
 
 def test_a_humanoid_lying_on_the_ground_counts_as_down_though_it_did_not_fall():
