@@ -454,8 +454,8 @@ def _cmd_eval_llc(args) -> None:
         env_cfg, latent_cfg, _ = make_config(num_envs=num_envs, device=device)
         from .learning.frozen_llc import FrozenLLC
 
-        lift = FrozenLLC(ckpt, device="cpu").ground_clearance  # measured on the clips as it learned them
-        runner = frozen_llc_runner(ckpt, env_cfg, latent_cfg, MotionLib(device=device, ground_clearance=lift))
+        options = FrozenLLC(ckpt, device="cpu").motion_options  # measured on the clips as it learned them
+        runner = frozen_llc_runner(ckpt, env_cfg, latent_cfg, MotionLib(device=device, **options))
         run_dir = Path(args.run_dir) if args.run_dir else None
     else:
         runner = _llc_runner_from_checkpoint(ckpt, device, num_envs)
@@ -490,17 +490,19 @@ def _llc_runner_from_checkpoint(ckpt: Path, device: str, num_envs: int):
 
     env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device)
     saved = ckpt.parent / "config.json"
-    clearance = None
+    options = {}
     if saved.is_file():  # the run's own network and latent settings, and its clips' lift
         cfg = json.loads(saved.read_text())
         latent_cfg, train_cfg = cfg["latent"], cfg["train"]
-        clearance = _run_ground_clearance(cfg)
-    return load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device, ground_clearance=clearance))
+        options = _run_motion_options(cfg)
+    return load_llc_runner(ckpt, env_cfg, latent_cfg, train_cfg, MotionLib(device=device, **options))
 
 
-def _run_ground_clearance(cfg: dict) -> float:
-    """The MotionLib lift a train-llc run's config.json records (runs from before it: 0, the clips as they came)."""
-    return float(cfg.get("motion", {}).get("ground_clearance", 0.0))
+def _run_motion_options(cfg: dict) -> dict:
+    """The MotionLib options a train-llc run's config.json records (runs from before them: no lift, the
+    data's velocities: the clips as they came)."""
+    motion = cfg.get("motion", {})
+    return {"ground_clearance": float(motion.get("ground_clearance", 0.0)), "root_velocity": motion.get("root_velocity", "data")}
 
 
 def _cmd_export_llc(args) -> None:
@@ -539,6 +541,19 @@ def _llc_fall_head_height(given: float | None, resumed: dict | None, where: Path
     return given
 
 
+def _llc_motion_options(root_velocity: str | None, resumed: dict | None, where: Path | None = None) -> dict:
+    """train-llc's MotionLib options: a resumed run (``resumed``: its config.json, read from ``where``) goes on
+    with its own clips, and a ``--root-velocity`` other than its own is refused; a new run lifts the clips (the
+    default) and takes ``root_velocity`` (default ``data``)."""
+    if resumed is None:
+        return {"root_velocity": root_velocity or "data"}
+    options = _run_motion_options(resumed)
+    if root_velocity and root_velocity != options["root_velocity"]:
+        raise SystemExit(f"train-llc --resume: {where} trained on root_velocity={options['root_velocity']!r}, "
+                         f"not --root-velocity {root_velocity}")
+    return options
+
+
 def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
@@ -565,8 +580,7 @@ def _cmd_train_llc(args) -> None:
     if resumed is not None and overrides is None:  # a resumed run keeps its --set
         overrides = resumed.get("train", {}).get("overrides")
     train_cfg["overrides"] = apply_overrides(train_cfg, overrides or [])
-    clearance = _run_ground_clearance(resumed) if resumed is not None else None
-    motion_lib = MotionLib(device=device, ground_clearance=clearance)  # a resumed run goes on with its own clips
+    motion_lib = MotionLib(device=device, **_llc_motion_options(args.root_velocity, resumed, saved))
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
                        resume=args.resume, max_seconds=_seconds(args.max_minutes), init_from=args.init_from)
     print(f"checkpoints and TensorBoard logs in {run_dir} (last iteration {runner.current_learning_iteration})")
@@ -760,6 +774,10 @@ def main(argv: list[str] | None = None) -> None:
                    help="[m] a world whose head is lower has fallen and is reset (default: 0.5, "
                         "anyskill.envs.DOWN_HEAD_HEIGHT, which also resets one lying on its side; 0.15 is the "
                         "rule the shipped LLC learned under, and it learned to lie down; a resumed run keeps its own)")
+    p.add_argument("--root-velocity", choices=("data", "differences"), default=None,
+                   help="the clips' root velocities, which the discriminator sees beside the simulator's: the data's "
+                        "(smoothed over ~2 frames; the default, as the shipped LLC learned) or central differences "
+                        "of the root's positions and rotations; recorded in the run and its export")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a training config key, e.g. --set algorithm.learning_rate=1e-4 (repeatable; "
                         "a resumed run reuses its own)")

@@ -19,7 +19,9 @@ rotation plus the 28 hinge angles of ``HumanoidSpec.dof_names``.
   and its neighbours re-expressed as the equivalent angles nearest it (unwrapped locally, so 2 pi
   wraps and branch switches never show up as velocity spikes).
 * Root velocities: the data's ``global_velocity[:, 0]`` / ``global_angular_velocity[:, 0]``
-  (world frame, pelvis origin; the data smoothed them with a Gaussian of sigma = 2 frames).
+  (world frame, pelvis origin; the data smoothed them with a Gaussian of sigma = 2 frames), or with
+  ``root_velocity="differences"`` central differences of the root's positions and rotations, taken the
+  way ``dof_vel`` is (the simulator's velocities are instantaneous, not smoothed).
 
 Units: metres, radians, seconds. Body order: ``skeleton.json``'s ``node_names`` = MJCF order.
 """
@@ -43,11 +45,27 @@ from .paths import DataNotFoundError, data_root
 
 __all__ = ["MotionDataError", "MotionState", "Skeleton", "ClipEntry", "DofMap", "MotionLib", "forward_kinematics",
            "load_skeleton", "load_index", "load_clip_arrays", "load_categories", "CATEGORIES_PATH", "LOCOMOTION",
-           "ACTIONS"]  # fmt: skip
+           "ACTIONS", "ROOT_VELOCITIES", "root_velocity_differences"]  # fmt: skip
 
 CATEGORIES_PATH = Path(__file__).resolve().parent / "data" / "motion_categories.json"
 LOCOMOTION = ("move_around", "act_in_place", "combined")
 ACTIONS = ("attack", "crawl", "jump", "dance", "usual")
+ROOT_VELOCITIES = ("data", "differences")  # MotionLib's root_velocity: the data's smoothed ones, or differences
+
+
+def root_velocity_differences(root_pos: Tensor, root_rot: Tensor, fps: float) -> tuple[Tensor, Tensor]:
+    """World-frame linear and angular root velocities (T, 3) of one clip from its positions (T, 3) and unit
+    rotations xyzw (T, 4): central differences (one-sided at the ends) times fps, as ``dof_vel``; the angular
+    one is the rotation vector of q[t+1] q[t-1]^-1 over two frames' time."""
+    if root_pos.shape[0] < 2:
+        return torch.zeros_like(root_pos), torch.zeros_like(root_pos)
+    nxt = torch.cat((root_pos[1:], root_pos[-1:])), torch.cat((root_rot[1:], root_rot[-1:]))
+    prv = torch.cat((root_pos[:1], root_pos[:-1])), torch.cat((root_rot[:1], root_rot[:-1]))
+    steps = torch.full((root_pos.shape[0], 1), 2.0, dtype=root_pos.dtype)
+    steps[0] = steps[-1] = 1.0
+    lin = (nxt[0] - prv[0]) * fps / steps
+    ang = rot.quat_to_exp_map(rot.quat_normalize(rot.quat_mul(nxt[1], rot.quat_conjugate(prv[1])))) * fps / steps
+    return lin, ang
 QUAT_NORM_TOL = 1e-3
 """Largest accepted | |q| - 1 | of a stored rotation (the data are rounded to 5 decimals)."""
 FIELDS = ("local_rotation_xyzw", "root_translation", "global_velocity", "global_angular_velocity", "local_translation",
@@ -331,6 +349,8 @@ class MotionLib:
     ~0.7 m/s, and the motion data stood 5 cm lower than a simulated humanoid can, a difference the
     discriminator could read. 0 keeps the data's heights, as LLCs exported before the lift were trained on
     (``FrozenLLC.ground_clearance``: an LLC is evaluated and driven on the data it learned).
+    ``root_velocity``: ``"data"`` (the clips' smoothed velocities) or ``"differences"`` (module docstring);
+    recorded with the lift (``motion_options``).
     """
 
     def __init__(
@@ -343,11 +363,14 @@ class MotionLib:
         categories_path: str | Path = CATEGORIES_PATH,
         branch_switch_cost: float = 0.3,
         ground_clearance: float | None = None,
+        root_velocity: str = "data",
     ):
         folder = Path(data_dir) if data_dir is not None else data_root() / "motions"
         if not folder.is_dir():
             hint = "set ANYSKILL_DATA to the data folder holding motions/"
             raise DataNotFoundError(f"motion folder {folder} does not exist: {hint}")
+        if root_velocity not in ROOT_VELOCITIES:
+            raise ValueError(f"root_velocity must be one of {ROOT_VELOCITIES}, got {root_velocity!r}")
         if weighting not in ("category", "uniform", "duration"):
             raise ValueError(f"weighting must be 'category', 'uniform' or 'duration', got {weighting!r}")
         self.spec = spec if spec is not None else load_humanoid_spec()
@@ -375,6 +398,7 @@ class MotionLib:
 
         clearance = self.spec.foot_clearance() if ground_clearance is None else float(ground_clearance)
         self.ground_clearance = clearance  # what an LLC trained on this library records (export-llc)
+        self.root_velocity = root_velocity  # recorded the same way
         load_map, offsets = DofMap(self.spec), torch.as_tensor(skeleton.local_translation)
         frames: dict[str, list[Tensor]] = {k: [] for k in (*MotionState.__dataclass_fields__, "dof_next")}
         lifts = []
@@ -388,8 +412,12 @@ class MotionLib:
             up = torch.tensor([0.0, 0.0, lift], dtype=root_pos.dtype)
             root_pos, body_pos = root_pos + up, body_pos + up.to(body_pos.dtype)
             lifts.append(lift)
-            clip = dict(root_pos=root_pos, root_rot=root_rot, root_lin_vel=a["global_velocity"][:, 0],
-                        root_ang_vel=a["global_angular_velocity"][:, 0], dof_pos=dof, dof_vel=dof_vel,
+            if root_velocity == "data":
+                lin_vel, ang_vel = a["global_velocity"][:, 0], a["global_angular_velocity"][:, 0]
+            else:
+                lin_vel, ang_vel = root_velocity_differences(root_pos, root_rot, float(a["fps"]))
+            clip = dict(root_pos=root_pos, root_rot=root_rot, root_lin_vel=lin_vel,
+                        root_ang_vel=ang_vel, dof_pos=dof, dof_vel=dof_vel,
                         body_pos=body_pos, body_rot=body_rot, local_rot=local, dof_next=dof_next)  # fmt: skip
             for k, v in clip.items():
                 frames[k].append(v)
@@ -407,6 +435,12 @@ class MotionLib:
         known = load_categories(categories_path) if weighting == "category" or categories_path.is_file() else {}
         self.categories: list[tuple[str, str] | None] = [known.get(n) for n in self.clip_names]
         self.weights = self._make_weights(weighting, categories_path)  # (C,), sums to 1
+
+    @property
+    def motion_options(self) -> dict:
+        """What an LLC trained on this library records about its clips, to rebuild the same library:
+        ``MotionLib(**options)``."""
+        return {"ground_clearance": self.ground_clearance, "root_velocity": self.root_velocity}
 
     def _make_weights(self, weighting: str, categories_path: Path) -> Tensor:
         if weighting == "uniform":

@@ -96,7 +96,7 @@ def main() -> None:
     firsts = torch.stack([torch.nonzero(llc.latent_clip == c)[0, 0] for c in torch.unique(llc.latent_clip)])
     out = {"llc": args.llc, "worlds": args.worlds, "episode_steps": STEPS, "device": "cpu", "clip_first_latent_held": {}}
     held = out["clip_first_latent_held"]
-    ml = MotionLib(device="cpu", ground_clearance=llc.ground_clearance)  # the clips as the LLC learned them
+    ml = MotionLib(device="cpu", **llc.motion_options)  # the clips as the LLC learned them
     rest_env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=args.worlds, device="cpu"), reset_mode="default"))
     held["rest_pose"] = fall_rate(rest_env, llc, firsts)
     for name, span in IDLE_CLIPS.items():

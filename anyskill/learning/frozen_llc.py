@@ -57,6 +57,7 @@ def export_llc(runner, path: str | Path, *, latent_stride: int = 15) -> Path:
         "encoder_state_dict": _half(enc.state_dict()),
         "clip_names": list(base.motion_lib.clip_names),
         "ground_clearance": float(base.motion_lib.ground_clearance),
+        "root_velocity": base.motion_lib.root_velocity,
         "latents": latents.cpu(),
         "latent_clip": clips.cpu(),
         "latent_start_frame": starts.cpu(),
@@ -95,6 +96,12 @@ class FrozenLLC:
         self.latent_clip = blob["latent_clip"].to(self.device)
         # the MotionLib lift of the clips it learned (LLCs exported before it existed: 0, the data as it came)
         self.ground_clearance = float(blob.get("ground_clearance", 0.0))
+        self.root_velocity = str(blob.get("root_velocity", "data"))  # LLCs exported before it: the data's
+
+    @property
+    def motion_options(self) -> dict:
+        """``MotionLib(**options)`` rebuilds the clips as this LLC learned them (their lift, their velocities)."""
+        return {"ground_clearance": self.ground_clearance, "root_velocity": self.root_velocity}
 
     def check_env(self, env) -> None:
         """Raise ValueError naming the first mismatch between this LLC and a HumanoidEnv."""

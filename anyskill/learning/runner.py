@@ -118,7 +118,7 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
     main_rank = runner.gpu_global_rank == 0  # with torchrun, only rank 0 writes configs, logs and checkpoints
     if main_rank:
         config = {"env": _plain(asdict(env_cfg)), "latent": latent_cfg, "train": train_cfg,
-                  "motion": {"ground_clearance": motion_lib.ground_clearance}}
+                  "motion": motion_lib.motion_options}
         if init_record is not None:
             config["init_from"] = init_record
         write_json_atomic(config, run_dir / "config.json", default=str)

@@ -92,7 +92,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     else:
         from ..motion import MotionLib
 
-        motion = MotionLib(device=str(wp.device_to_torch(device)), ground_clearance=frozen.ground_clearance)  # its starts
+        motion = MotionLib(device=str(wp.device_to_torch(device)), **frozen.motion_options)  # its starts
         base = HumanoidEnv(EnvConfig(sim=sim_cfg, reset_mode="reference", reference_centered=True,
                                      min_body_height={"head": fall_head_height}), motion_lib=motion)  # fmt: skip
     obj = SceneObject(base.sim, scene_spec) if scene_spec else None

@@ -202,6 +202,7 @@ def test_the_shipped_llc_records_the_clips_it_learned_and_an_older_export_reads_
     del blob["ground_clearance"]
     torch.save(blob, tmp_path / "old.pt")
     assert FrozenLLC(tmp_path / "old.pt").ground_clearance == 0.0
+    assert FrozenLLC(shipped).root_velocity == FrozenLLC(tmp_path / "old.pt").root_velocity == "data"  # the data's
 
 
 class TestTinyTraining:
@@ -254,7 +255,9 @@ class TestTinyTraining:
         llc = FrozenLLC(path)
         llc.check_env(runner.env.env)
         assert llc.ground_clearance == motion_lib.ground_clearance == pytest.approx(0.05)  # the clips it learned
-        assert json.loads((tmp_path / "config.json").read_text())["motion"] == {"ground_clearance": motion_lib.ground_clearance}
+        assert llc.motion_options == motion_lib.motion_options == {"ground_clearance": motion_lib.ground_clearance,
+                                                                    "root_velocity": "data"}
+        assert json.loads((tmp_path / "config.json").read_text())["motion"] == motion_lib.motion_options
         obs = runner.env.get_observations()
         with torch.no_grad():
             want = runner.get_inference_policy()(obs)

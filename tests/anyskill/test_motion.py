@@ -72,6 +72,33 @@ def test_root_state_and_velocities_are_the_data(lib, motions_dir):
     assert float(_angle(f.root_rot, torch.as_tensor(raw["local_rotation_xyzw"][:, 0])).max()) < 1e-3
 
 
+def test_root_velocities_by_differences_are_exact_for_uniform_motion_and_near_the_data(motions_dir, spec):
+    """``root_velocity="differences"``: central differences of the root's positions and rotations (the data's
+    own are Gaussian-smoothed); exact for a root moving and turning at a constant rate, near the data's on a walk."""
+    from anyskill import rotations as rot
+    from anyskill.motion import root_velocity_differences
+
+    t = torch.arange(20, dtype=torch.float64) / 30.0
+    pos = torch.stack((1.5 * t, -0.5 * t, torch.full_like(t, 0.9)), -1)
+    axis = torch.nn.functional.normalize(torch.tensor([0.3, -0.2, 1.0], dtype=torch.float64), dim=0)
+    q = rot.quat_from_axis_angle(axis.expand(20, 3), 2.0 * t)  # 2 rad/s about axis
+    lin, ang = root_velocity_differences(pos, q, 30.0)
+    torch.testing.assert_close(lin, torch.tensor([1.5, -0.5, 0.0], dtype=torch.float64).expand(20, 3))
+    torch.testing.assert_close(ang, 2.0 * axis.expand(20, 3))
+    lib = MotionLib(motions_dir, spec, clips=[WALK], root_velocity="differences")
+    f = lib.clip_frames(0)
+    want = root_velocity_differences(f.root_pos.double(), f.root_rot.double(), float(lib.fps[0]))
+    torch.testing.assert_close(f.root_lin_vel, want[0].float(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(f.root_ang_vel, want[1].float(), atol=1e-4, rtol=0)
+    data = MotionLib(motions_dir, spec, clips=[WALK]).clip_frames(0)
+    speed = float(data.root_lin_vel.norm(dim=-1).mean())
+    assert speed > 0.5  # a walk
+    assert 0.0 < float((f.root_lin_vel - data.root_lin_vel).norm(dim=-1).mean()) < 0.3 * speed  # smoothed, not another signal
+    assert lib.motion_options == {"ground_clearance": lib.ground_clearance, "root_velocity": "differences"}
+    with pytest.raises(ValueError, match="root_velocity"):
+        MotionLib(motions_dir, spec, clips=[WALK], root_velocity="smooth")
+
+
 def test_clips_are_lifted_so_that_a_flat_foot_stands_on_the_floor(lib, motions_dir, spec):
     """The data grounds the lowest joint (the ankle) at 1 mm; the foot box reaches 5 cm below it."""
     foot = spec.body("right_foot").geoms[0]

@@ -25,6 +25,18 @@ def test_the_fall_head_height_sets_the_head_threshold_only():
     assert strict.min_body_height == {"head": 0.5, "torso": 0.15, "pelvis": 0.1}
 
 
+def test_train_llc_root_velocities_are_the_datas_unless_told_and_a_resumed_run_keeps_its_clips(tmp_path):
+    from anyskill.cli import _llc_motion_options
+
+    assert _llc_motion_options(None, None) == {"root_velocity": "data"}  # the clips lifted by default
+    assert _llc_motion_options("differences", None) == {"root_velocity": "differences"}
+    assert _llc_motion_options(None, {}) == {"ground_clearance": 0.0, "root_velocity": "data"}  # a run from before
+    own = {"motion": {"ground_clearance": 0.05, "root_velocity": "differences"}}
+    assert _llc_motion_options(None, own) == _llc_motion_options("differences", own) == own["motion"]
+    with pytest.raises(SystemExit, match="root_velocity='differences'"):
+        _llc_motion_options("data", own, tmp_path / "config.json")
+
+
 def test_train_llc_falls_at_half_a_metre_unless_told_and_a_resumed_run_keeps_its_rule(tmp_path, capsys):
     import json
 
