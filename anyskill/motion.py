@@ -51,21 +51,6 @@ CATEGORIES_PATH = Path(__file__).resolve().parent / "data" / "motion_categories.
 LOCOMOTION = ("move_around", "act_in_place", "combined")
 ACTIONS = ("attack", "crawl", "jump", "dance", "usual")
 ROOT_VELOCITIES = ("data", "differences")  # MotionLib's root_velocity: the data's smoothed ones, or differences
-
-
-def root_velocity_differences(root_pos: Tensor, root_rot: Tensor, fps: float) -> tuple[Tensor, Tensor]:
-    """World-frame linear and angular root velocities (T, 3) of one clip from its positions (T, 3) and unit
-    rotations xyzw (T, 4): central differences (one-sided at the ends) times fps, as ``dof_vel``; the angular
-    one is the rotation vector of q[t+1] q[t-1]^-1 over two frames' time."""
-    if root_pos.shape[0] < 2:
-        return torch.zeros_like(root_pos), torch.zeros_like(root_pos)
-    nxt = torch.cat((root_pos[1:], root_pos[-1:])), torch.cat((root_rot[1:], root_rot[-1:]))
-    prv = torch.cat((root_pos[:1], root_pos[:-1])), torch.cat((root_rot[:1], root_rot[:-1]))
-    steps = torch.full((root_pos.shape[0], 1), 2.0, dtype=root_pos.dtype)
-    steps[0] = steps[-1] = 1.0
-    lin = (nxt[0] - prv[0]) * fps / steps
-    ang = rot.quat_to_exp_map(rot.quat_normalize(rot.quat_mul(nxt[1], rot.quat_conjugate(prv[1])))) * fps / steps
-    return lin, ang
 QUAT_NORM_TOL = 1e-3
 """Largest accepted | |q| - 1 | of a stored rotation (the data are rounded to 5 decimals)."""
 FIELDS = ("local_rotation_xyzw", "root_translation", "global_velocity", "global_angular_velocity", "local_translation",
@@ -220,6 +205,19 @@ def load_categories(path: Path = CATEGORIES_PATH) -> dict[str, tuple[str, str]]:
             raise MotionDataError(f"{path}: clip {name!r} needs 'locomotion' in {LOCOMOTION} and 'action' in {ACTIONS}")
         out[name] = (loc, act)
     return out
+
+
+def root_velocity_differences(root_pos: Tensor, root_rot: Tensor, fps: float) -> tuple[Tensor, Tensor]:
+    """World-frame linear and angular root velocities (T, 3) of one clip from its positions (T, 3) and unit
+    rotations xyzw (T, 4): central differences (one-sided at the ends) times fps, as ``dof_vel``; the angular
+    one is the rotation vector of q[t+1] q[t-1]^-1 over two frames' time."""
+    if root_pos.shape[0] < 2:
+        return torch.zeros_like(root_pos), torch.zeros_like(root_pos)
+    t = torch.arange(root_pos.shape[0])
+    nxt, prv = (t + 1).clamp(max=len(t) - 1), (t - 1).clamp(min=0)
+    span = ((nxt - prv).to(root_pos.dtype) / fps).unsqueeze(-1)  # [s]: two frames, one at the ends
+    turn = rot.quat_normalize(rot.quat_mul(root_rot[nxt], rot.quat_conjugate(root_rot[prv])))
+    return (root_pos[nxt] - root_pos[prv]) / span, rot.quat_to_exp_map(turn) / span
 
 
 def forward_kinematics(root_pos: Tensor, root_rot: Tensor, local_rot: Tensor, local_translation: Tensor,
