@@ -505,6 +505,17 @@ def _run_motion_options(cfg: dict) -> dict:
     return {"ground_clearance": float(motion.get("ground_clearance", 0.0)), "root_velocity": motion.get("root_velocity", "data")}
 
 
+def _cmd_slim_llc(args) -> None:
+    from .learning.runner import slim_checkpoint
+
+    try:
+        out = slim_checkpoint(args.checkpoint, args.out)
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"slim-llc: {e}") from None
+    print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB); put it in a run folder beside that run's config.json "
+          "and continue with train-llc --run-dir FOLDER --resume")
+
+
 def _cmd_export_llc(args) -> None:
     from .learning.frozen_llc import export_llc
     from .sim import resolve_device
@@ -799,6 +810,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", required=True, help="output .pt (policy, encoder, clip latents)")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_cmd_export_llc)
+
+    p = sub.add_parser("slim-llc", help="a train-llc checkpoint without optimiser states, weights float16: to carry a run "
+                                        "to another machine and --resume it there")
+    p.add_argument("checkpoint")
+    p.add_argument("--out", required=True, help="output model_N.pt (keep the name: --resume takes the highest N)")
+    p.set_defaults(func=_cmd_slim_llc)
 
     p = sub.add_parser("view-motion", help="render a motion clip (and optionally its PD tracking in Newton) to a GIF")
     p.add_argument("clip", help="clip name from motions/index.json, e.g. h_amp_humanoid_walk")

@@ -1,7 +1,12 @@
 #!/usr/bin/env bash
 # GPU jobs of the device sessions (docs/gpu.md): run on the lent machine after the staging calls,
 #   bash scripts/device_jobs.sh llc MINUTES [ARGS]       train the LLC in $RUN (default /tmp/llc; ARGS go to
-#                                                        train-llc: --resume, --set K=V), export it to $OUT
+#                                                        train-llc: --resume, --set K=V), export it to $OUT, with the
+#                                                        checkpoint slimmed (slim-llc) in 15 MB parts to carry it on
+#                                                        (SLIM=0: not): cat the parts into .llc-run/model_N.pt beside
+#                                                        the logs' config.json
+#   bash scripts/device_jobs.sh llc-carried MINUTES [ARGS]  resume the run carried in .llc-run/ (a slim checkpoint and the
+#                                                        run's config.json, from an earlier session's llc job) in $RUN
 #   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest $RUN checkpoint -> $OUT
 #   bash scripts/device_jobs.sh shipped-then-llc MINUTES  eval-llc of the shipped LLC (CPU vs GPU physics: docs/gpu.md),
 #                                                        then the fine-tune of it under the 0.5 m fall rule (llc job,
@@ -12,6 +17,10 @@
 #                                                        one per quoted ARGS string, then its baselines -> $OUT
 #   bash scripts/device_jobs.sh main MINUTES TEXT [ARGS]   one train-text run alone on the GPU (what `make train-text`
 #                                                        runs, timed), then its baselines -> $OUT/main_run.tgz
+#   bash scripts/device_jobs.sh ab MINUTES [ARGS]        two llc jobs side by side on one GPU, same ARGS: RUN=/tmp/llcS on the
+#                                                        clips' smoothed root velocities, RUN=/tmp/llcD with --root-velocity
+#                                                        differences (the A/B of session 23's option), then both eval-llc
+#                                                        (EVAL=0: not)
 #   bash scripts/device_jobs.sh bench MINUTES            bench-render, then bench-text with ViT-B/32 (random weights)
 #                                                        in the loop, without and with the projection -> $OUT
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
@@ -32,7 +41,17 @@ llc)
   ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
   python -m anyskill.cli export-llc "$ckpt" --out "$RUN.export.pt" 2>&1 | quiet | tail -3
   cp "$RUN.export.pt" "$OUT/${name}_export.pt"
+  if [ "${SLIM:-1}" = 1 ]; then  # the run itself, small enough to bring back (a later session resumes it: llc-carried)
+    slim="/tmp/${name}_$(basename "$ckpt")"
+    python -m anyskill.cli slim-llc "$ckpt" --out "$slim" 2>&1 | quiet | tail -1
+    split -b 15M "$slim" "$OUT/$(basename "$slim").part."
+  fi
   tar czf "$OUT/${name}_logs.tgz" -C "$RUN" --exclude='*.pt' . ;;
+llc-carried)
+  minutes=$1; shift
+  [ -f .llc-run/config.json ] && ls .llc-run/model_*.pt > /dev/null || { echo "llc-carried: no .llc-run/config.json and model_*.pt"; exit 2; }
+  mkdir -p "$RUN" && cp -n .llc-run/* "$RUN/"
+  bash "$0" llc "$minutes" --resume "$@" ;;
 eval-llc)
   ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
   python -m anyskill.cli eval-llc "$ckpt" --out "$RUN.eval" 2>&1 | quiet | tail -20
@@ -91,6 +110,17 @@ shipped-then-llc)
   RUN=/tmp/llc05 bash "$0" llc "$minutes" --fall-head-height 0.5 --init-from models/llc_default.pt \
     --set algorithm.policy_warmup_updates=20
   RUN=/tmp/llc05 bash "$0" eval-llc ;;
+ab)
+  minutes=$1; shift
+  nvidia-smi --query-gpu=name --format=csv,noheader
+  RUN=/tmp/llcS SLIM=0 bash "$0" llc "$minutes" "$@" &  # two runs' files would pass $OUT's 8: no slim checkpoints
+  RUN=/tmp/llcD SLIM=0 bash "$0" llc "$minutes" "$@" --root-velocity differences
+  wait
+  [ "${EVAL:-1}" = 0 ] && exit 0  # EVAL=0: train only (a later call resumes and evaluates)
+  RUN=/tmp/llcS bash "$0" eval-llc > /tmp/llcS.eval.log 2>&1 &
+  RUN=/tmp/llcD bash "$0" eval-llc > /tmp/llcD.eval.log 2>&1
+  wait
+  tail -12 /tmp/llcS.eval.log /tmp/llcD.eval.log ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &
   bash "$0" text "$@"

@@ -22,7 +22,11 @@ from rsl_rl.runners import OnPolicyRunner
 from ..atomic_io import write_json_atomic
 from ..paths import REPO_ROOT
 
-__all__ = ["AtomicRunner", "latest_checkpoint", "holds_a_run", "set_aside_previous_run", "train_llc"]
+__all__ = ["AtomicRunner", "latest_checkpoint", "holds_a_run", "set_aside_previous_run", "slim_checkpoint", "train_llc"]
+
+_NETWORKS = ("actor_state_dict", "critic_state_dict", "encoder_state_dict", "discriminator_state_dict")
+_OPTIMIZERS = ("optimizer_state_dict", "calm_optimizer_state_dict")
+_SLIM_LOAD = {"actor": True, "critic": True, "calm": True, "optimizer": False, "iteration": True}  # what a slim file holds
 
 
 class AtomicRunner(OnPolicyRunner):
@@ -44,6 +48,36 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
     """The ``model_<iteration>.pt`` with the highest iteration in ``run_dir`` (None if there is none)."""
     found = [(int(m.group(1)), p) for p in Path(run_dir).glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))]
     return max(found)[1] if found else None
+
+
+def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:
+    """``src`` (a train-llc ``model_N.pt``) without its optimiser states and with its weight matrices in float16:
+    about a sixth of the size (21 of 119 MB at the default networks), small enough to carry to another machine
+    where ``--resume`` continues the run with the trained critic and discriminator (``--init-from`` an export
+    starts both afresh) and new Adam moments. Normalisers and biases stay float32."""
+    src, dst = Path(src), Path(dst)
+    try:
+        saved = torch.load(src, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line error
+        raise ValueError(f"{src}: not a readable checkpoint ({e})") from None
+    missing = [k for k in (*_NETWORKS, "iter") if not isinstance(saved, dict) or k not in saved]
+    if missing:
+        raise ValueError(f"{src}: not a train-llc checkpoint (no {', '.join(missing)})")
+    for k in _OPTIMIZERS:
+        saved.pop(k, None)
+    for k in _NETWORKS:
+        saved[k] = {n: t.half() if n.endswith("weight") and t.is_floating_point() and t.dim() >= 2 else t
+                    for n, t in saved[k].items()}
+    saved["slim"] = True
+    tmp = Path(f"{dst}.tmp")
+    torch.save(saved, tmp)
+    os.replace(tmp, dst)
+    return dst
+
+
+def _is_slim(ckpt: Path) -> bool:
+    """Whether a checkpoint lacks the optimiser states (:func:`slim_checkpoint`); read without loading the tensors."""
+    return "optimizer_state_dict" not in torch.load(ckpt, map_location="cpu", weights_only=False, mmap=True)
 
 
 def holds_a_run(run_dir: str | Path) -> bool:
@@ -106,9 +140,11 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
         warm_start_from_export(runner, init_from)
         print(f"policy and encoder from {init_from}; critic and discriminator start fresh")
     if ckpt is not None:
-        runner.load(str(ckpt), map_location=env.device)
+        slim = _is_slim(ckpt)
+        runner.load(str(ckpt), map_location=env.device, load_cfg=_SLIM_LOAD if slim else None)
         runner.current_learning_iteration += 1
-        print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})")
+        print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})"
+              + ("; a slim checkpoint: the optimisers start afresh" if slim else ""))
     if init_from is not None or ckpt is not None:
         env.reset()  # the latents drawn when CALM attached came from an untrained encoder: draw them from the loaded one
     # the policy warm-up counts the run's first updates, not this call's: a resumed run holds only what is left

@@ -385,6 +385,47 @@ class TestTinyTraining:
             bad[2]["algorithm"]["policy_warmup_updates"] = -1
             fresh_runner(bad)
 
+    def test_a_slim_checkpoint_carries_the_run_to_another_folder_and_resumes_it(self, motion_lib, tmp_path):
+        """What a GPU session brings back to continue a run (``slim-llc``): all four networks, no optimiser states."""
+        import shutil
+
+        from anyskill.learning import AtomicRunner, latest_checkpoint, slim_checkpoint, train_llc
+
+        cfgs = _tiny_llc_config(num_envs=2, hidden=32, window_buffer=16)
+        full = train_llc(*cfgs, tmp_path / "full", iterations=2, motion_lib=motion_lib, progress=False)
+        ckpt = latest_checkpoint(tmp_path / "full")
+        moved = tmp_path / "moved"
+        moved.mkdir()
+        shutil.copy(tmp_path / "full" / "config.json", moved)
+        slim = slim_checkpoint(ckpt, moved / ckpt.name)
+        blob = torch.load(slim, map_location="cpu", weights_only=False)
+        assert blob["slim"] and not {"optimizer_state_dict", "calm_optimizer_state_dict"} & blob.keys()
+        assert blob["critic_state_dict"]["mlp.0.weight"].dtype == torch.float16
+        assert blob["actor_state_dict"]["obs_normalizer._mean"].dtype == torch.float32  # statistics keep their precision
+        assert slim.stat().st_size < ckpt.stat().st_size / 3
+
+        def nets(r):
+            return {name: {k: v.float().clone() for k, v in m.state_dict().items()} for name, m in
+                    (("actor", r.alg.actor), ("critic", r.alg.critic), ("encoder", r.alg.encoder), ("disc", r.alg.discriminator))}
+
+        want, seen = nets(full), {}
+        with pytest.MonkeyPatch.context() as mp:  # the state the resumed run starts its first update from
+            mp.setattr(AtomicRunner, "learn", lambda self, n, init_at_random_ep_len=False: seen.update(nets(self)))
+            train_llc(*cfgs, moved, iterations=1, motion_lib=motion_lib, progress=False, resume=True)
+        fresh = nets(AtomicRunner(LatentEnv(HumanoidEnv(cfgs[0], motion_lib=motion_lib), **cfgs[1]), cfgs[2], log_dir=None,
+                                  device="cpu"))
+        for name in want:
+            for k in want[name]:
+                torch.testing.assert_close(seen[name][k], want[name][k], atol=2e-3, rtol=2e-3)  # float16 weights
+            assert any(not torch.allclose(fresh[name][k], want[name][k], atol=1e-2) for k in want[name]), name
+        resumed = train_llc(*cfgs, moved, iterations=1, motion_lib=motion_lib, progress=False, resume=True)
+        assert resumed.current_learning_iteration == full.current_learning_iteration + 1
+        assert "optimizer_state_dict" in torch.load(latest_checkpoint(moved), map_location="cpu", weights_only=False)
+        with pytest.raises(ValueError, match=r"llc\.pt: not a train-llc checkpoint \(no critic_state_dict"):
+            from anyskill.learning.frozen_llc import export_llc
+
+            slim_checkpoint(export_llc(full, tmp_path / "llc.pt"), tmp_path / "x.pt")
+
     def test_ctrl_c_saves_the_last_finished_update_and_resume_takes_it_up(self, motion_lib, tmp_path, monkeypatch):
         from anyskill.learning import CALM, latest_checkpoint, train_llc
         from anyskill.tasks.llc_calm import make_config
