@@ -271,11 +271,12 @@ class MiniLMEncoder:
     def _encode_batch(self, texts: list[str]) -> Tensor:
         ids = [self.tokenizer.encode(t, self.max_len) for t in texts]
         b, t = len(ids), max(len(x) for x in ids)
-        tok = torch.zeros(b, t, dtype=torch.long, device=self.device)
-        mask = torch.zeros(b, t, dtype=torch.bool, device=self.device)
+        tok = torch.zeros(b, t, dtype=torch.long)  # filled on the host, copied once (not a copy per sentence)
+        mask = torch.zeros(b, t, dtype=torch.bool)
         for i, x in enumerate(ids):
-            tok[i, : len(x)] = torch.tensor(x, device=self.device)
+            tok[i, : len(x)] = torch.tensor(x)
             mask[i, : len(x)] = True
+        tok, mask = tok.to(self.device), mask.to(self.device)
         w, e = self.w, "embeddings."
         pos = torch.arange(t, device=self.device)
         h = w[e + "word_embeddings.weight"][tok] + w[e + "position_embeddings.weight"][pos]

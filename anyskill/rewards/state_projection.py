@@ -93,7 +93,7 @@ def fit_state_projection(obs: Tensor, features: Tensor, *, epochs: int = 30, bat
         model.mean.copy_(obs[train].mean(0))
         model.std.copy_(obs[train].std(0).clamp_min(1e-3))
     opt = torch.optim.Adam(model.parameters(), lr=lr)
-    train_mse = float("nan")
+    last = torch.tensor(float("nan"))
     for _ in range(epochs):
         order = train[torch.randperm(train.numel(), generator=gen).to(obs.device)]
         for i in range(0, order.numel(), batch_size):
@@ -102,7 +102,8 @@ def fit_state_projection(obs: Tensor, features: Tensor, *, epochs: int = 30, bat
             opt.zero_grad()
             loss.backward()
             opt.step()
-            train_mse = float(loss.detach())
+            last = loss.detach()  # read once after the loop: a float() per minibatch would wait for the GPU each time
+    train_mse = float(last)
     with torch.no_grad():
         pred = model(obs[val])
         stats = {"train_mse": train_mse, "val_mse": float((pred - features[val]).pow(2).sum(-1).mean()),
