@@ -12,6 +12,11 @@
   all clips by cosine similarity to their latents: top-1 / top-5 retrieval (chance 1/C, 5/C);
   ``per_clip`` lists each clip's rank and whether that rollout fell or ended down (which motions
   the LLC can do), ``fidelity_fall_rate`` / ``fidelity_down_rate`` their shares;
+- **motion speed**: how fast the body points move (mean over the 15 bodies of their world-frame speed, m/s),
+  the LLC's against the clips': per clip, its fidelity rollout's over the clip's own over the same frames
+  (``speed_ratio``; ``frozen_clips`` counts the rollouts that stood but moved at under half their clip's
+  speed), and over the fall-rate episodes, the speed in their last 2 s (``late_speed``) beside the clips'
+  mean (``clip_speed``). An LLC that stands still never falls: these catch it;
 - **pictures**: a stick-figure GIF grid of up to 8 clips (reference grey, policy black) and a
   PNG of the training curves from the run's TensorBoard logs.
 """
@@ -72,7 +77,9 @@ def frozen_llc_runner(path: str | Path, env_cfg, latent_cfg: dict, motion_lib):
 
 def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None):
     """Run the policy with ``latents`` held fixed; returns (features (steps, N, F), body_pos (steps, N, B, 3), fell (N,),
-    ended_down (N,): fell, or the head under :data:`~anyskill.envs.DOWN_HEAD_HEIGHT` over the episode's last second)."""
+    ended_down (N,): fell, or the head under :data:`~anyskill.envs.DOWN_HEAD_HEIGHT` over the episode's last second,
+    done_step (N,): the step it first fell or timed out in (``steps`` if never): its frames from there on belong
+    to another episode)."""
     env, base = runner.env, runner.env.env
     policy = runner.get_inference_policy(device=env.device)
     n = env.num_envs
@@ -86,8 +93,9 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     fell = torch.zeros(n, dtype=torch.bool, device=env.device)
     finished = torch.zeros(n, dtype=torch.bool, device=env.device)
     down_steps = torch.zeros(n, dtype=torch.long, device=env.device)  # successive steps down, in the first episode
+    done_step = torch.full((n,), steps, dtype=torch.long, device=env.device)
     with torch.inference_mode():
-        for _ in range(steps):
+        for step in range(steps):
             obs = env.get_observations()
             _, _, dones, extras = env.step(policy(obs))
             features.append(extras["observations_before_reset"].clone())
@@ -95,10 +103,16 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
             fell |= base.terminated_t & ~finished
             live = ~finished & ~dones  # a world finished in this step was reset: its state is the next episode's
             down_steps = torch.where(live, torch.where(base.down_t, down_steps + 1, torch.zeros_like(down_steps)), down_steps)
+            done_step = torch.where(dones & ~finished, step, done_step)
             finished |= dones
             env.latents.copy_(latents)  # keep the commanded latent after resets too
     ended_down = fell | (down_steps >= int(round(base.cfg.sim.control_hz)))
-    return torch.stack(features), torch.stack(bodies), fell, ended_down
+    return torch.stack(features), torch.stack(bodies), fell, ended_down, done_step
+
+
+def body_speed(body_pos: torch.Tensor, hz: float) -> torch.Tensor:
+    """(T, ..., B, 3) body positions at ``hz`` -> (T - 1, ...) mean speed of the bodies between frames [m/s]."""
+    return (body_pos[1:] - body_pos[:-1]).norm(dim=-1).mean(-1) * hz
 
 
 def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, fidelity_seconds: float = 4.0,
@@ -119,10 +133,16 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         windows, win_clips, win_starts = feats.sample_windows(n, enc.window, gen)
         z_random = enc(windows)
     episode_steps = int(round(episode_seconds * hz))
-    _, _, fell, ended_down = _fixed_latent_rollout(runner, z_random, episode_steps)
+    _, bodies_random, fell, ended_down, done_step = _fixed_latent_rollout(runner, z_random, episode_steps)
     fall_rate = float(fell.float().mean())
+    last = episode_steps - 1  # a world that times out does so in the last step: its last frame is the next start
+    late = body_speed(bodies_random[last - int(round(2 * hz)) - 1 : last], hz).mean(0)  # (N,) over the 2 s before it
+    whole = (done_step >= last) & ~fell  # the rest fell, or ended earlier and were reset (their frames jump)
+    late_speed = float(late[whole].mean()) if bool(whole.any()) else float("nan")
+    clip_speeds = [body_speed(ml.clip_frames(c).body_pos, float(ml.fps[c])) for c in range(feats.num_clips)]
+    clip_speed = float(torch.cat(clip_speeds).mean())
     st = ml.state_at(win_clips, win_starts.float() / ml.fps.to(win_starts.device)[win_clips])
-    _, _, fell_matched, down_matched = _fixed_latent_rollout(runner, z_random, episode_steps, st)
+    _, _, fell_matched, down_matched, _ = _fixed_latent_rollout(runner, z_random, episode_steps, st)
     fall_rate_matched = float(fell_matched.float().mean())
 
     # latent fidelity: one world per clip (in chunks of num_envs worlds)
@@ -131,27 +151,33 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         clip_ids = torch.arange(num_clips, device=feats.device)
         z_clip = enc(feats.windows(clip_ids, torch.zeros_like(clip_ids), enc.window))
     steps = int(round(fidelity_seconds * hz))
-    z_made, videos, clip_fell, clip_down = [], [], [], []
+    z_made, videos, clip_fell, clip_down, speed_ratio = [], [], [], [], []
     for lo in range(0, num_clips, n):
         ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
         pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
         st = ml.state_at(pad, torch.zeros(n, device=feats.device))
-        f, bodies, fell_c, down_c = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
+        f, bodies, fell_c, down_c, done_c = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
+        done_c = done_c < steps
         with torch.inference_mode():
             made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
         z_made.append(made)
         clip_fell += fell_c[: len(ids)].tolist()
         clip_down += down_c[: len(ids)].tolist()
         for j, c in enumerate(ids.tolist()):
+            frames = ml.clip_frames(c).body_pos[:steps].to(bodies.device)
+            t = min(len(frames), steps)
+            own = float(body_speed(frames[:t], hz).mean())
+            made_speed = float(body_speed(bodies[:t, j], hz).mean())
+            speed_ratio.append(made_speed / max(own, 1e-3) if not bool(done_c[j]) else float("nan"))
             if len(videos) < num_videos:
-                frames = ml.clip_frames(c).body_pos[:steps].to(bodies.device)
-                t = min(len(frames), steps)
                 videos.append((ml.clip_names[c], torch.stack([frames[:t], bodies[:t, j]], dim=1).cpu()))
     sim = F.normalize(torch.cat(z_made), dim=-1) @ z_clip.T  # (C, C): produced vs commanded latents
     # how many other clips score at least as high as the commanded one (a tie is a miss: a collapsed
     # encoder, every latent alike, must not score 100%)
     rank = (sim >= sim.diagonal()[:, None]).sum(-1) - 1
     stood = ~torch.tensor(clip_fell, dtype=torch.bool, device=rank.device)
+    ratio_stood = torch.tensor(speed_ratio)[stood.cpu()]
+    ratio_stood = ratio_stood[~ratio_stood.isnan()]  # (a rollout that timed out within its seconds: none at 4 s)
     metrics = {
         "num_worlds": n,
         "episode_seconds": episode_seconds,
@@ -169,9 +195,15 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "chance_top1": 1.0 / num_clips,
         "fidelity_fall_rate": sum(clip_fell) / num_clips,  # of the fidelity rollouts: each clip's own start and latent
         "fidelity_down_rate": sum(clip_down) / num_clips,
+        # of the fidelity rollouts that stood: their body speed over their clip's (1 = as lively as the clip)
+        "speed_ratio_median": float(ratio_stood.median()) if len(ratio_stood) else float("nan"),
+        "frozen_clips": int((ratio_stood < 0.5).sum()),
+        "late_speed": late_speed,  # m/s, the fall-rate episodes' last 2 s (worlds that ran the whole episode)
+        "late_speed_worlds": int(whole.sum()),
+        "clip_speed": clip_speed,  # m/s, every frame of every clip
         # which motions the LLC can do: per clip, the fidelity rollout's retrieval rank (1 = its own clip) and its end
-        "per_clip": [{"clip": name, "rank": int(r) + 1, "fell": bool(fl), "ended_down": bool(dn)}
-                     for name, r, fl, dn in zip(ml.clip_names, rank.tolist(), clip_fell, clip_down)],
+        "per_clip": [{"clip": name, "rank": int(r) + 1, "fell": bool(fl), "ended_down": bool(dn), "speed_ratio": round(sr, 4)}
+                     for name, r, fl, dn, sr in zip(ml.clip_names, rank.tolist(), clip_fell, clip_down, speed_ratio)],
     }
     write_json_atomic(metrics, out_dir / "eval.json")
     render_stick_figure_grid_gif([v for _, v in videos], ml.parent_indices, out_dir / "llc_grid.gif",

@@ -205,6 +205,15 @@ def test_the_shipped_llc_records_the_clips_it_learned_and_an_older_export_reads_
     assert FrozenLLC(shipped).root_velocity == FrozenLLC(tmp_path / "old.pt").root_velocity == "data"  # the data's
 
 
+def test_body_speed_is_the_mean_speed_of_the_bodies_between_frames():
+    from anyskill.learning.evaluate_llc import body_speed
+
+    t = torch.arange(4.0)[:, None, None]  # 4 frames, 2 bodies: one at 0.1 m a frame along x, one at 0.2 m along y
+    pos = torch.cat([torch.cat([0.1 * t, 0 * t, 0 * t], -1), torch.cat([0 * t, 0.2 * t, 0 * t], -1)], 1)
+    torch.testing.assert_close(body_speed(pos, 30.0), torch.full((3,), 0.15 * 30))
+    assert body_speed(pos[:, None].expand(4, 5, 2, 3), 30.0).shape == (3, 5)
+
+
 class TestTinyTraining:
     def test_two_iterations_write_a_checkpoint_that_reloads_to_identical_actions(self, motion_lib, tmp_path):
         from anyskill.learning import latest_checkpoint, train_llc
@@ -246,6 +255,9 @@ class TestTinyTraining:
         assert metrics["top1_retrieval_falls_as_miss"] == pytest.approx(sum(c["rank"] == 1 and not c["fell"] for c in per_clip) / 3)
         assert metrics["top5_retrieval_falls_as_miss"] == pytest.approx(1 - metrics["fidelity_fall_rate"])
         assert metrics["fidelity_down_rate"] == sum(c["ended_down"] for c in per_clip) / 3 >= metrics["fidelity_fall_rate"]
+        stood = [c["speed_ratio"] for c in per_clip if not c["fell"]]
+        assert all(r >= 0 for r in stood) and metrics["frozen_clips"] == sum(r < 0.5 for r in stood)
+        assert metrics["clip_speed"] > 0.1 and (metrics["late_speed"] >= 0 or metrics["fall_rate"] == 1.0)
         for name in ("eval.json", "llc_grid.gif", "curves.png"):
             assert (tmp_path / "eval" / name).stat().st_size > 0
 
