@@ -20,7 +20,8 @@
 #   bash scripts/device_jobs.sh ab MINUTES [ARGS]        two llc jobs side by side on one GPU, same ARGS: RUN=/tmp/llcS on the
 #                                                        clips' smoothed root velocities, RUN=/tmp/llcD with --root-velocity
 #                                                        differences (the A/B of session 23's option), then both eval-llc
-#                                                        (EVAL=0: not)
+#                                                        (EVAL=0: not; B_ARGS='...': the second run's own arguments
+#                                                        instead of --root-velocity differences)
 #   bash scripts/device_jobs.sh bench MINUTES            bench-render, then bench-text with ViT-B/32 (random weights)
 #                                                        in the loop, without and with the projection -> $OUT
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
@@ -114,7 +115,8 @@ ab)
   minutes=$1; shift
   nvidia-smi --query-gpu=name --format=csv,noheader
   RUN=/tmp/llcS SLIM=0 bash "$0" llc "$minutes" "$@" &  # two runs' files would pass $OUT's 8: no slim checkpoints
-  RUN=/tmp/llcD SLIM=0 bash "$0" llc "$minutes" "$@" --root-velocity differences
+  # shellcheck disable=SC2086
+  RUN=/tmp/llcD SLIM=0 bash "$0" llc "$minutes" "$@" ${B_ARGS:---root-velocity differences}
   wait
   [ "${EVAL:-1}" = 0 ] && exit 0  # EVAL=0: train only (a later call resumes and evaluates)
   RUN=/tmp/llcS bash "$0" eval-llc > /tmp/llcS.eval.log 2>&1 &
