@@ -443,6 +443,8 @@ def _cmd_eval_llc(args) -> None:
     from .learning.evaluate_llc import evaluate_llc
     from .sim import resolve_device
 
+    if args.action_std < 0:
+        raise SystemExit(f"eval-llc: --action-std must be >= 0, not {args.action_std}")
     device = resolve_device(args.device)
     ckpt = Path(args.checkpoint)
     num_envs = args.num_envs or (256 if device.startswith("cuda") else 8)
@@ -462,7 +464,7 @@ def _cmd_eval_llc(args) -> None:
         run_dir = ckpt.parent
     out = Path(args.out or ckpt.parent / "eval")
     metrics = evaluate_llc(runner, out, episode_seconds=args.episode_seconds, fidelity_seconds=args.fidelity_seconds,
-                           run_dir=run_dir)
+                           run_dir=run_dir, action_std=args.action_std)
     print(json.dumps({k: v for k, v in metrics.items() if k != "per_clip"}, indent=2))
     up = [c["clip"] for c in metrics["per_clip"] if not c["ended_down"]]
     print(f"{len(up)} of {metrics['num_clips']} clips stay up through their own {args.fidelity_seconds:g} s rollout"
@@ -802,6 +804,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 256 on GPU, 8 on CPU)")
     p.add_argument("--episode-seconds", type=float, default=10.0)
     p.add_argument("--fidelity-seconds", type=float, default=4.0)
+    p.add_argument("--action-std", type=float, default=0.0,
+                   help="Gaussian noise on the mean actions (0: deterministic, as train-text drives the LLC; training: 0.055)")
     p.add_argument("--out", default=None, help="output folder (default: <run>/eval)")
     p.set_defaults(func=_cmd_eval_llc)
 

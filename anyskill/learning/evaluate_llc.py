@@ -12,11 +12,14 @@
   all clips by cosine similarity to their latents: top-1 / top-5 retrieval (chance 1/C, 5/C);
   ``per_clip`` lists each clip's rank and whether that rollout fell or ended down (which motions
   the LLC can do), ``fidelity_fall_rate`` / ``fidelity_down_rate`` their shares;
-- **motion speed**: how fast the body points move (mean over the 15 bodies of their world-frame speed, m/s),
+- **motion speed**: how fast the body points move (mean over the 15 bodies of their world-frame displacement over
+  a third of a second, per second: motion, not the jitter of the PD targets),
   the LLC's against the clips': per clip, its fidelity rollout's over the clip's own over the same frames
   (``speed_ratio``; ``frozen_clips`` counts the rollouts that stood but moved at under half their clip's
   speed), and over the fall-rate episodes, the speed in their last 2 s (``late_speed``) beside the clips'
   mean (``clip_speed``). An LLC that stands still never falls: these catch it;
+- ``action_std``: the rollouts use the policy's mean actions unless told to add noise (training samples
+  actions with a fixed std, exp(-2.9) = 0.055 rad: ``--action-std 0.055`` measures the LLC as D saw it);
 - **pictures**: a stick-figure GIF grid of up to 8 clips (reference grey, policy black) and a
   PNG of the training curves from the run's TensorBoard logs.
 """
@@ -75,13 +78,16 @@ def frozen_llc_runner(path: str | Path, env_cfg, latent_cfg: dict, motion_lib):
     return SimpleNamespace(env=env, alg=alg, get_inference_policy=lambda device=None: frozen.policy)
 
 
-def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None):
+def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state=None, action_std: float = 0.0):
     """Run the policy with ``latents`` held fixed; returns (features (steps, N, F), body_pos (steps, N, B, 3), fell (N,),
     ended_down (N,): fell, or the head under :data:`~anyskill.envs.DOWN_HEAD_HEIGHT` over the episode's last second,
     done_step (N,): the step it first fell or timed out in (``steps`` if never): its frames from there on belong
-    to another episode)."""
+    to another episode). ``action_std`` > 0 adds Gaussian noise to the mean actions, as training samples them."""
     env, base = runner.env, runner.env.env
     policy = runner.get_inference_policy(device=env.device)
+    if action_std > 0:
+        mean, gen = policy, torch.Generator(device=env.device).manual_seed(1)
+        policy = lambda obs: (lambda a: a + action_std * torch.randn(a.shape, device=a.device, generator=gen))(mean(obs))  # noqa: E731
     n = env.num_envs
     if start_state is not None:
         base.reset_to(torch.arange(n, device=env.device), start_state)
@@ -110,13 +116,14 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     return torch.stack(features), torch.stack(bodies), fell, ended_down, done_step
 
 
-def body_speed(body_pos: torch.Tensor, hz: float) -> torch.Tensor:
-    """(T, ..., B, 3) body positions at ``hz`` -> (T - 1, ...) mean speed of the bodies between frames [m/s]."""
-    return (body_pos[1:] - body_pos[:-1]).norm(dim=-1).mean(-1) * hz
+def body_speed(body_pos: torch.Tensor, hz: float, span: int = 1) -> torch.Tensor:
+    """(T, ..., B, 3) body positions at ``hz`` -> (T - span, ...) mean speed of the bodies over ``span`` frames [m/s].
+    A span of a few frames measures motion, not the frame-to-frame jitter of PD targets (which one frame counts)."""
+    return (body_pos[span:] - body_pos[:-span]).norm(dim=-1).mean(-1) * hz / span
 
 
 def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, fidelity_seconds: float = 4.0,
-                 num_videos: int = 8, run_dir: str | Path | None = None) -> dict:
+                 num_videos: int = 8, run_dir: str | Path | None = None, action_std: float = 0.0) -> dict:
     """Write eval.json, llc_grid.gif and (if ``run_dir`` has logs) curves.png into ``out_dir``; return the metrics."""
     from ..plots import plot_scalars
     from ..viz import render_stick_figure_grid_gif
@@ -133,16 +140,17 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         windows, win_clips, win_starts = feats.sample_windows(n, enc.window, gen)
         z_random = enc(windows)
     episode_steps = int(round(episode_seconds * hz))
-    _, bodies_random, fell, ended_down, done_step = _fixed_latent_rollout(runner, z_random, episode_steps)
+    _, bodies_random, fell, ended_down, done_step = _fixed_latent_rollout(runner, z_random, episode_steps, None, action_std)
     fall_rate = float(fell.float().mean())
+    span = max(1, int(round(hz / 3)))  # speeds over a third of a second (10 frames at 30 Hz): motion, not jitter
     last = episode_steps - 1  # a world that times out does so in the last step: its last frame is the next start
-    late = body_speed(bodies_random[last - int(round(2 * hz)) - 1 : last], hz).mean(0)  # (N,) over the 2 s before it
+    late = body_speed(bodies_random[last - int(round(2 * hz)) - span : last], hz, span).mean(0)  # (N,) over the 2 s before it
     whole = (done_step >= last) & ~fell  # the rest fell, or ended earlier and were reset (their frames jump)
     late_speed = float(late[whole].mean()) if bool(whole.any()) else float("nan")
-    clip_speeds = [body_speed(ml.clip_frames(c).body_pos, float(ml.fps[c])) for c in range(feats.num_clips)]
+    clip_speeds = [body_speed(ml.clip_frames(c).body_pos, float(ml.fps[c]), span) for c in range(feats.num_clips)]
     clip_speed = float(torch.cat(clip_speeds).mean())
     st = ml.state_at(win_clips, win_starts.float() / ml.fps.to(win_starts.device)[win_clips])
-    _, _, fell_matched, down_matched, _ = _fixed_latent_rollout(runner, z_random, episode_steps, st)
+    _, _, fell_matched, down_matched, _ = _fixed_latent_rollout(runner, z_random, episode_steps, st, action_std)
     fall_rate_matched = float(fell_matched.float().mean())
 
     # latent fidelity: one world per clip (in chunks of num_envs worlds)
@@ -156,7 +164,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         ids = torch.arange(lo, min(lo + n, num_clips), device=feats.device)
         pad = torch.cat([ids, ids[:1].expand(n - len(ids))])  # fill the batch, ignore the padding
         st = ml.state_at(pad, torch.zeros(n, device=feats.device))
-        f, bodies, fell_c, down_c, done_c = _fixed_latent_rollout(runner, z_clip[pad], steps, st)
+        f, bodies, fell_c, down_c, done_c = _fixed_latent_rollout(runner, z_clip[pad], steps, st, action_std)
         done_c = done_c < steps
         with torch.inference_mode():
             made = enc(f[-enc.window :].transpose(0, 1))[: len(ids)]
@@ -166,8 +174,8 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         for j, c in enumerate(ids.tolist()):
             frames = ml.clip_frames(c).body_pos[:steps].to(bodies.device)
             t = min(len(frames), steps)
-            own = float(body_speed(frames[:t], hz).mean())
-            made_speed = float(body_speed(bodies[:t, j], hz).mean())
+            own = float(body_speed(frames[:t], hz, span).mean())
+            made_speed = float(body_speed(bodies[:t, j], hz, span).mean())
             speed_ratio.append(made_speed / max(own, 1e-3) if not bool(done_c[j]) else float("nan"))
             if len(videos) < num_videos:
                 videos.append((ml.clip_names[c], torch.stack([frames[:t], bodies[:t, j]], dim=1).cpu()))
@@ -180,6 +188,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     ratio_stood = ratio_stood[~ratio_stood.isnan()]  # (a rollout that timed out within its seconds: none at 4 s)
     metrics = {
         "num_worlds": n,
+        "action_std": action_std,  # 0: the policy's mean actions (as the high-level policy drives it)
         "episode_seconds": episode_seconds,
         "fall_rate": fall_rate,
         "fall_rate_matched": fall_rate_matched,

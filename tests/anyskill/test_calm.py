@@ -212,6 +212,11 @@ def test_body_speed_is_the_mean_speed_of_the_bodies_between_frames():
     pos = torch.cat([torch.cat([0.1 * t, 0 * t, 0 * t], -1), torch.cat([0 * t, 0.2 * t, 0 * t], -1)], 1)
     torch.testing.assert_close(body_speed(pos, 30.0), torch.full((3,), 0.15 * 30))
     assert body_speed(pos[:, None].expand(4, 5, 2, 3), 30.0).shape == (3, 5)
+    torch.testing.assert_close(body_speed(pos, 30.0, span=3), torch.full((1,), 0.15 * 30))
+    still = torch.zeros(4, 2, 3)
+    still[..., 2] = 0.01 * (-1) ** t[..., 0]  # standing still, +-1 cm up and down every frame (PD jitter)
+    torch.testing.assert_close(body_speed(still, 30.0), torch.full((3,), 0.02 * 30))  # one frame counts the jitter
+    torch.testing.assert_close(body_speed(still, 30.0, span=2), torch.zeros(2))  # two frames do not
 
 
 class TestTinyTraining:
@@ -282,7 +287,9 @@ class TestTinyTraining:
         from anyskill.learning.evaluate_llc import frozen_llc_runner
 
         frozen_runner = frozen_llc_runner(path, env_cfg, latent_cfg, motion_lib)
-        again = evaluate_llc(frozen_runner, tmp_path / "eval_frozen", episode_seconds=0.5, fidelity_seconds=1.0, num_videos=2)
+        again = evaluate_llc(frozen_runner, tmp_path / "eval_frozen", episode_seconds=0.5, fidelity_seconds=1.0, num_videos=2,
+                             action_std=0.05)  # actions sampled as in training
+        assert metrics["action_std"] == 0.0 and again["action_std"] == 0.05
         assert again["num_clips"] == 3 and again["top5_retrieval"] == 1.0 and 0.0 <= again["fall_rate"] <= 1.0
         assert (tmp_path / "eval_frozen" / "llc_grid.gif").stat().st_size > 0
         with pytest.raises(ValueError, match="clips"):
