@@ -112,7 +112,7 @@ def _slug(text: str) -> str:
     return "_".join(w for w in keep.split("_") if w)[:60] or "text"
 
 
-_HLC_ARGS = ("w_text", "w_latent", "alive_bonus", "manifold_temperature", "seed")  # train-text options that set HLCConfig fields
+_HLC_ARGS = ("w_text", "w_latent", "alive_bonus", "manifold_temperature", "llc_action_std", "seed")  # train-text options that set HLCConfig fields
 
 
 def _cmd_train_text(args) -> None:
@@ -334,15 +334,27 @@ def _add_scene_arg(p) -> None:
                    help="an interaction scene: ball, door, chair, pillar (assets_usd/scenes/) or a scene USD file")
 
 
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, not {text}")
+    return value
+
+
+def _add_llc_action_std_arg(p) -> None:
+    p.add_argument("--llc-action-std", type=_non_negative, default=None,
+                   help="noise on the LLC's mean actions [rad], as its training sampled them (0.055; default 0: the mean)")
+
+
 def _cmd_text_baselines(args) -> None:
     from .learning.train_text import build_text_env, text_baselines
 
     env, _, scorer_name, llc_path = build_text_env(
         args.text, llc=args.llc, scorer_kind=args.scorer, clip_checkpoint=args.clip_checkpoint, reward="cosine",
         early_termination=True, num_envs=args.num_envs, device=args.device, start=args.start, scene=args.scene,
-        fall_head_height=args.fall_head_height)
+        fall_head_height=args.fall_head_height, hlc={"llc_action_std": args.llc_action_std})
     result = {"text": env.text, "scorer": scorer_name, "llc": str(llc_path), "scene": args.scene,
-              "fall_head_height": args.fall_head_height, **text_baselines(env)}
+              "fall_head_height": args.fall_head_height, "llc_action_std": env.cfg_hlc.llc_action_std, **text_baselines(env)}
     print(json.dumps(result, indent=2))
     if args.out:
         write_json_atomic(result, args.out)
@@ -672,6 +684,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="reward per HLC step a world stays up (default: see HLCConfig.alive_bonus)")
     p.add_argument("--manifold-temperature", type=float, default=None,
                    help="the LLC gets a soft nearest latent of its set, softmax(z.L/T) (0: z itself, as the paper)")
+    _add_llc_action_std_arg(p)
     p.add_argument("--seed", type=int, default=0, help="seeds torch and the HLC env (the episode starts do not change)")
     _add_start_arg(p)
     _add_fall_arg(p)
@@ -728,6 +741,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clip-checkpoint", default=None)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--device", default=None)
+    _add_llc_action_std_arg(p)
     p.add_argument("--out", default=None)
     p.set_defaults(func=_cmd_text_baselines)
 

@@ -5,7 +5,8 @@
 # TEXTS=file takes the instructions from that file (one a line, # comments) instead of the paper's first N;
 # a line "TEXT<tab>SCENE" trains and scores that instruction in an interaction scene (--scene SCENE).
 # ROOT=folder writes elsewhere; a <i>/baselines.json already there is kept (the baselines depend only on the
-# instruction, the LLC, the starts, the number of worlds and the fall rule, not on the HLC's settings).
+# instruction, the LLC and its action noise, the starts, the number of worlds and the fall rule, not on the HLC's
+# settings: a --llc-action-std run needs its own ROOT).
 set -eu
 n=${1:-5}; par=${2:-2}; shift $(( $# >= 2 ? 2 : $# )); [ "${1:-}" = "--" ] && shift
 root=${ROOT:-runs/text_table}
@@ -22,7 +23,7 @@ run_one() {
   rm -f "$keep"
   [ -f "$root/$i/baselines.json" ] && return
   OMP_NUM_THREADS=1 python -m anyskill.cli text-baselines "$t" --scorer offline --out "$root/$i/baselines.json" "${scene[@]}" \
-    $(printf '%s\n' "$@" | grep -A1 -E '^--(device|num-envs|llc|fall-head-height)$' | grep -v -- '^--$' | tr '\n' ' ') >> "$root/$i.log" 2>&1
+    $(printf '%s\n' "$@" | grep -A1 -E '^--(device|num-envs|llc|fall-head-height|llc-action-std)$' | grep -v -- '^--$' | tr '\n' ' ') >> "$root/$i.log" 2>&1
 }
 for i in "${!texts[@]}"; do
   run_one "$i" "${texts[$i]}" "$@" &

@@ -65,6 +65,10 @@ class HLCConfig:
     # direction (nearest cosine ~0.3) and made it fall, and exp(-4 ||z - z_hat||) is ~0.01 there,
     # too flat to pull z back
     manifold_temperature: float = 0.0
+    # > 0: Gaussian noise of this std [rad] on the LLC's mean actions (PD targets), as the LLC's training
+    # sampled them (exp(-2.9) = 0.055). Driven by its mean actions the shipped LLC barely moves; sampled, it
+    # moves about three times as much (eval-llc --action-std, README). 0: the mean actions
+    llc_action_std: float = 0.0
     seed: int = 0
 
 
@@ -89,6 +93,10 @@ class HLCEnv(VecEnv):
         self.max_episode_length = -(-env.max_episode_length // self.cfg_hlc.llc_steps)
         self._episode_length = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(self.cfg_hlc.seed)
+        if self.cfg_hlc.llc_action_std < 0:
+            raise ValueError(f"llc_action_std must be >= 0, not {self.cfg_hlc.llc_action_std}")
+        # its own stream, so the other draws (nearest latents, drop-rule coins) do not change with the noise
+        self._action_noise = torch.Generator(device=self.device).manual_seed(self.cfg_hlc.seed + 1)
         self.llc_latents = llc.latents.to(self.device)
         self.set_text(text)
         self.drop_count = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
@@ -162,6 +170,11 @@ class HLCEnv(VecEnv):
         self.text_reward.reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self.get_observations()
 
+    def _llc_action(self, z: torch.Tensor) -> torch.Tensor:
+        a = self.llc.act(self.env.obs_t, z)
+        std = self.cfg_hlc.llc_action_std
+        return a if std <= 0 else a + std * torch.randn(a.shape, device=a.device, generator=self._action_noise)
+
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         c = self.cfg_hlc
         z = self.llc_latent(F.normalize(actions.to(self.device).float(), dim=-1))
@@ -171,7 +184,7 @@ class HLCEnv(VecEnv):
         # was reset in it, so its state after that step (and a recorded frame) is the next episode's
         in_episode = torch.full((self.num_envs,), c.llc_steps, dtype=torch.long, device=self.device)
         for i in range(c.llc_steps):
-            _, _, d, extras = self.env.step(self.llc.act(self.env.obs_t, z))
+            _, _, d, extras = self.env.step(self._llc_action(z))
             if self.recorder is not None:
                 self.recorder.append(self.body_poses())
             fell |= d & ~extras["time_outs"] & ~done  # the humanoid env's termination: a fall (or divergence)

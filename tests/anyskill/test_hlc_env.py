@@ -153,3 +153,23 @@ class TestHLCEnv:
     def test_empty_text_is_refused(self, base):
         with pytest.raises(ValueError, match="empty"):
             HLCEnv(base, CountingLLC(), HeadHeightScorer(), "   ")
+
+
+def test_llc_action_noise_is_off_by_default_and_seeded_when_on(base):
+    """--llc-action-std: noise of that std on the LLC's actions, its own stream (the same for the same seed)."""
+    def actions_sent(cfg):
+        sent, step = [], base.step
+        base.step = lambda a: (sent.append(a.clone()), step(a))[1]
+        try:
+            HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", cfg).step(torch.ones(N, D))
+        finally:
+            base.step = step
+        return torch.stack(sent)
+
+    assert (actions_sent(HLCConfig()) == 0).all()  # the stand-in LLC's mean actions, untouched
+    noisy = actions_sent(HLCConfig(llc_action_std=0.05))
+    assert noisy.shape == (5, N, 28) and 0.04 < float(noisy.std()) < 0.06 and abs(float(noisy.mean())) < 0.01
+    torch.testing.assert_close(actions_sent(HLCConfig(llc_action_std=0.05)), noisy)
+    assert not torch.allclose(actions_sent(HLCConfig(llc_action_std=0.05, seed=1)), noisy)
+    with pytest.raises(ValueError, match="llc_action_std"):
+        HLCEnv(base, CountingLLC(), HeadHeightScorer(), "x", HLCConfig(llc_action_std=-0.1))
