@@ -455,8 +455,6 @@ def _cmd_eval_llc(args) -> None:
     from .learning.evaluate_llc import evaluate_llc
     from .sim import resolve_device
 
-    if args.action_std < 0:
-        raise SystemExit(f"eval-llc: --action-std must be >= 0, not {args.action_std}")
     device = resolve_device(args.device)
     ckpt = Path(args.checkpoint)
     num_envs = args.num_envs or (256 if device.startswith("cuda") else 8)
@@ -818,7 +816,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 256 on GPU, 8 on CPU)")
     p.add_argument("--episode-seconds", type=float, default=10.0)
     p.add_argument("--fidelity-seconds", type=float, default=4.0)
-    p.add_argument("--action-std", type=float, default=0.0,
+    p.add_argument("--action-std", type=_non_negative, default=0.0,
                    help="Gaussian noise on the mean actions (0: deterministic, as train-text drives the LLC; training: 0.055)")
     p.add_argument("--out", default=None, help="output folder (default: <run>/eval)")
     p.set_defaults(func=_cmd_eval_llc)

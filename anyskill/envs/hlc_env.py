@@ -72,6 +72,11 @@ class HLCConfig:
     seed: int = 0
 
 
+def sample_llc_actions(mean: torch.Tensor, std: float, generator: torch.Generator) -> torch.Tensor:
+    """The LLC's mean actions with Gaussian noise of ``std`` added (as its training sampled them); ``std`` 0: ``mean``."""
+    return mean if std <= 0 else mean + std * torch.randn(mean.shape, device=mean.device, generator=generator)
+
+
 class HLCEnv(VecEnv):
     """Latent actions (num_envs, latent_dim) at 1/llc_steps of the control rate; observations = humanoid observations
     (then the scene object's, with ``scene_object``)."""
@@ -170,11 +175,6 @@ class HLCEnv(VecEnv):
         self.text_reward.reset(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self.get_observations()
 
-    def _llc_action(self, z: torch.Tensor) -> torch.Tensor:
-        a = self.llc.act(self.env.obs_t, z)
-        std = self.cfg_hlc.llc_action_std
-        return a if std <= 0 else a + std * torch.randn(a.shape, device=a.device, generator=self._action_noise)
-
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         c = self.cfg_hlc
         z = self.llc_latent(F.normalize(actions.to(self.device).float(), dim=-1))
@@ -184,7 +184,8 @@ class HLCEnv(VecEnv):
         # was reset in it, so its state after that step (and a recorded frame) is the next episode's
         in_episode = torch.full((self.num_envs,), c.llc_steps, dtype=torch.long, device=self.device)
         for i in range(c.llc_steps):
-            _, _, d, extras = self.env.step(self._llc_action(z))
+            actions = sample_llc_actions(self.llc.act(self.env.obs_t, z), c.llc_action_std, self._action_noise)
+            _, _, d, extras = self.env.step(actions)
             if self.recorder is not None:
                 self.recorder.append(self.body_poses())
             fell |= d & ~extras["time_outs"] & ~done  # the humanoid env's termination: a fall (or divergence)

@@ -83,11 +83,11 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     ended_down (N,): fell, or the head under :data:`~anyskill.envs.DOWN_HEAD_HEIGHT` over the episode's last second,
     done_step (N,): the step it first fell or timed out in (``steps`` if never): its frames from there on belong
     to another episode). ``action_std`` > 0 adds Gaussian noise to the mean actions, as training samples them."""
+    from ..envs.hlc_env import sample_llc_actions
+
     env, base = runner.env, runner.env.env
     policy = runner.get_inference_policy(device=env.device)
-    if action_std > 0:
-        mean, gen = policy, torch.Generator(device=env.device).manual_seed(1)
-        policy = lambda obs: (lambda a: a + action_std * torch.randn(a.shape, device=a.device, generator=gen))(mean(obs))  # noqa: E731
+    noise = torch.Generator(device=env.device).manual_seed(1)
     n = env.num_envs
     if start_state is not None:
         base.reset_to(torch.arange(n, device=env.device), start_state)
@@ -103,7 +103,7 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     with torch.inference_mode():
         for step in range(steps):
             obs = env.get_observations()
-            _, _, dones, extras = env.step(policy(obs))
+            _, _, dones, extras = env.step(sample_llc_actions(policy(obs), action_std, noise))
             features.append(extras["observations_before_reset"].clone())
             bodies.append(base.body_pos_t.clone())
             fell |= base.terminated_t & ~finished
