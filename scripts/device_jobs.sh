@@ -21,7 +21,7 @@
 #                                                        clips' smoothed root velocities, RUN=/tmp/llcD with --root-velocity
 #                                                        differences (the A/B of session 23's option), then both eval-llc
 #                                                        (EVAL=0: not; B_ARGS='...': the second run's own arguments
-#                                                        instead of --root-velocity differences)
+#                                                        instead of --root-velocity differences; A_ARGS='...': the first's)
 #   bash scripts/device_jobs.sh bench MINUTES            bench-render, then bench-text with ViT-B/32 (random weights)
 #                                                        in the loop, without and with the projection -> $OUT
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
@@ -114,7 +114,8 @@ shipped-then-llc)
 ab)
   minutes=$1; shift
   nvidia-smi --query-gpu=name --format=csv,noheader
-  RUN=/tmp/llcS SLIM=0 bash "$0" llc "$minutes" "$@" &  # two runs' files would pass $OUT's 8: no slim checkpoints
+  # shellcheck disable=SC2086
+  RUN=/tmp/llcS SLIM=0 bash "$0" llc "$minutes" "$@" ${A_ARGS:-} &  # two runs' files would pass $OUT's 8: no slim checkpoints
   # shellcheck disable=SC2086
   RUN=/tmp/llcD SLIM=0 bash "$0" llc "$minutes" "$@" ${B_ARGS:---root-velocity differences}
   wait

@@ -124,7 +124,9 @@ def warm_start_from_export(runner, path: str | Path) -> None:
     """Load an exported LLC's policy (weights and observation normaliser) and motion encoder into a fresh CALM
     runner, so that training goes on from it (``train-llc --init-from``: e.g. the shipped LLC under a stricter fall
     rule) instead of from scratch. An export holds no critic and no discriminator: both start fresh, the critic
-    with the policy's observation normaliser (they read the same observations)."""
+    with the policy's observation normaliser (they read the same observations). A fixed action std (not learned)
+    stays this run's own (``--set policy.distribution_cfg.init_std=...``): the export's is what it was trained with,
+    and a fine-tune may choose another."""
     alg, env = runner.alg, runner.env
     llc = FrozenLLC(path, device="cpu")
     llc.check_env(env.env)
@@ -137,7 +139,10 @@ def warm_start_from_export(runner, path: str | Path) -> None:
                 shape = lambda d: tuple(d[key].shape) if key in d else "missing"  # noqa: E731
                 raise ValueError(f"{llc.path}: {name} {key} is {shape(have)} there, {shape(want)} in this run's config "
                                  f"(hidden dims, encoder window or observations differ)")
+        fixed = {k: v.clone() for k, v in ours.named_parameters() if k.startswith("distribution.") and not v.requires_grad}
         ours.load_state_dict(have)
+        for key, value in fixed.items():
+            ours.get_parameter(key).copy_(value)
     norm = alg.actor.obs_normalizer.state_dict()
     critic_norm = alg.critic.obs_normalizer
     if norm and {k: v.shape for k, v in critic_norm.state_dict().items()} == {k: v.shape for k, v in norm.items()}:

@@ -356,6 +356,15 @@ class TestTinyTraining:
         assert int(c_norm.count) == int(a_norm.count) > 0
         with pytest.raises(ValueError, match="actor mlp"):
             warm_start_from_export(fresh_runner(tiny(hidden=24)), path)
+        # a fixed action std is the run's own choice, not the export's: the weights come over, the std stays
+        quiet_cfg = tiny()
+        quiet_cfg[2]["actor"]["distribution_cfg"]["init_std"] = 0.02
+        quiet = fresh_runner(quiet_cfg)
+        warm_start_from_export(quiet, path)
+        with torch.no_grad():
+            torch.testing.assert_close(quiet.get_inference_policy()(obs), want_actions)
+        torch.testing.assert_close(quiet.alg.actor.distribution.std_param, torch.full((llc.num_actions,), 0.02))
+        assert not torch.allclose(target.alg.actor.distribution.std_param, quiet.alg.actor.distribution.std_param)
 
         # the latents training starts with come from the loaded encoder (not the untrained one CALM attached
         # with), and the episode lengths are spread
