@@ -125,7 +125,7 @@ def warm_start_from_export(runner, path: str | Path) -> None:
     runner, so that training goes on from it (``train-llc --init-from``: e.g. the shipped LLC under a stricter fall
     rule) instead of from scratch. An export holds no critic and no discriminator: both start fresh, the critic
     with the policy's observation normaliser (they read the same observations). A fixed action std (not learned)
-    stays this run's own (``--set policy.distribution_cfg.init_std=...``): the export's is what it was trained with,
+    stays this run's own (``--set actor.distribution_cfg.init_std=...``): the export's is what it was trained with,
     and a fine-tune may choose another."""
     alg, env = runner.alg, runner.env
     llc = FrozenLLC(path, device="cpu")
