@@ -203,11 +203,13 @@ def _timed(fn, device: str, repeats: int, warmup: int) -> float:
 
 
 def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int = 10, warmup: int = 3,
-                       device: str | None = None, clip_model: str | None = "ViT-B-32", newton_camera: bool = True) -> dict:
+                       device: str | None = None, clip_model: str | None = "ViT-B-32", newton_camera: bool = True,
+                       compile_clip: bool = False) -> dict:
     """Images/s on one scene, in one process: our batched renderer (with shadows, without and with
     screen-space culling; without shadows, culled), Newton's ``SensorCamera`` (one light,
     no shadows, colour only, with its BVH refit per frame), and render + CLIP image encoding (bf16 on GPU;
-    weights are random: the speed does not depend on them) vs the encoder alone."""
+    weights are random: the speed does not depend on them) vs the encoder alone; ``compile_clip``: also the
+    bf16 weights through ``torch.compile`` (GPU)."""
     import copy
     import math
 
@@ -226,6 +228,8 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
         encoder = ClipScorer(model, tok, device=tdev, name=f"{clip_model} (random weights)")
         # the same weights cast to bfloat16 (the autocast encoder casts them on every call)
         pure = ClipScorer(copy.deepcopy(model), tok, device=tdev, pure_bf16=True) if tdev.startswith("cuda") else None
+        compiled = ClipScorer(copy.deepcopy(model), tok, device=tdev, pure_bf16=True).compile() \
+            if compile_clip and pure is not None else None
     results = []
     for n in world_counts:
         sim = HumanoidSim(SimConfig(num_worlds=n, device=device))
@@ -264,6 +268,11 @@ def bench_render_suite(world_counts: list[int], *, size: int = 224, repeats: int
             if pure is not None:
                 row["pure_bf16_encode_only_frames_per_s"] = round(n / _timed(lambda: pure.encode_images(images), device, repeats, warmup))
                 row["pure_bf16_render_and_encode_frames_per_s"] = round(n / _timed(lambda: pure.encode_images(r.render()), device, repeats, warmup))
+            if compiled is not None:
+                row["compiled_bf16_encode_only_frames_per_s"] = round(n / _timed(lambda: compiled.encode_images(images), device, repeats, warmup))
+                row["compiled_bf16_render_and_encode_frames_per_s"] = round(
+                    n / _timed(lambda: compiled.encode_images(r.render()), device, repeats, warmup))
+                row["compiled_ran_compiled"] = compiled.compiled  # False: compiling failed and it fell back
         print(json.dumps(row), flush=True)
         results.append(row)
     name = wp.get_device(device).name if device != "cpu" else "cpu"

@@ -309,8 +309,8 @@ def _add_start_arg(p) -> None:
 def _add_compile_arg(p) -> None:
     """``--compile-scorer`` of train-text and bench-text."""
     p.add_argument("--compile-scorer", action="store_true",
-                   help="run the offline scorer through torch.compile: fewer, fused kernels per step "
-                        "(compiles on the first step; results match the eager path to float rounding)")
+                   help="run the scorer through torch.compile (the offline scorer, or CLIP's image path): fewer, "
+                        "fused kernels per step (compiles on the first step; results match the eager path to rounding)")
 
 
 def _add_init_arg(p) -> None:
@@ -401,7 +401,8 @@ def _cmd_bench_render(args) -> None:
 
     worlds = args.worlds or ([256, 1024, 4096] if _has_cuda(args.device) else [4])
     result = bench_render_suite(worlds, size=args.size, repeats=args.repeats, warmup=args.warmup, device=args.device,
-                                clip_model=None if args.no_clip else args.clip_model, newton_camera=not args.no_newton)
+                                clip_model=None if args.no_clip else args.clip_model, newton_camera=not args.no_newton,
+                                compile_clip=args.compile_clip)
     print(json.dumps(result, indent=2))
     if args.out:
         write_json_atomic(result, args.out)
@@ -772,6 +773,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clip-model", default="ViT-B-32")
     p.add_argument("--no-clip", action="store_true")
     p.add_argument("--no-newton", action="store_true")
+    p.add_argument("--compile-clip", action="store_true",
+                   help="also time the bf16 encoder through torch.compile (GPU; compiles once per world count)")
     p.add_argument("--out", default=None)
     p.set_defaults(func=_cmd_bench_render)
 

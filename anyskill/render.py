@@ -3,13 +3,14 @@
 ``BatchRenderer`` reads the collision shapes of one world of a :class:`~anyskill.sim.HumanoidSim`
 (spheres, capsules, boxes, ellipsoids, cylinders: the humanoid and any shapes that
 ``SimConfig.scene_paths`` added) into a per-world *template*, because HumanoidSim replicates one
-world builder N times. Each render is four launches on the model's device and no host copy:
+world builder N times. Each render is five launches on the model's device and no host copy:
 
 1. ``kernels.render.compute_camera_poses`` (num_worlds): a look-at camera per world, aimed at a
    body (default the pelvis) from ``CameraConfig.offset`` [m], z up;
 2. ``kernels.render.compute_shape_poses`` (num_worlds, shapes): shape poses from ``body_q``;
 3. ``kernels.render.compute_screen_bounds`` (num_worlds; with ``ShadingConfig.cull``): the pixel
-   rectangle each shape can cover and the ground box its shadow can fall in;
+   rectangle each shape can cover and the ground box its shadow can fall in, then
+   ``compute_pixel_masks`` (num_worlds, image side): those rectangles as bits per row and column;
 4. ``kernels.render.render_worlds`` (num_worlds, height, width): one thread per pixel; the ground
    plane is not a shape but an analytic checkerboard at z = 0 under a sky gradient.
 
@@ -241,8 +242,7 @@ class BatchRenderer:
                 shape_pose=wp.zeros((n, max(self.shape_count, 1)), dtype=wp.transform, device=dev),
                 image=wp.zeros((n, h, w), dtype=wp.vec3, device=dev),
                 hit_shape=wp.zeros((n, h, w), dtype=wp.int32, device=dev),
-                shape_rect=wp.zeros((n, max(self.shape_count, 1)), dtype=wp.vec4, device=dev),
-                shadow_box=wp.zeros(n, dtype=wp.vec4, device=dev),
+                bounds=rk.allocate_bounds(n, self.shape_count, h, w, dev),
             )
         return b
 
@@ -271,7 +271,7 @@ class BatchRenderer:
                 rk.launch_shape_poses(body_q, self.shape_body, self.shape_transform, b["shape_pose"])
             rk.launch_render_worlds(b["camera_pose"], b["shape_pose"], self.shape_type, self.shape_scale, self.shape_color,
                                     self._params(shape_count), b["image"], b["hit_shape"],
-                                    bounds=(b["shape_rect"], b["shadow_box"]))  # fmt: skip
+                                    bounds=b["bounds"])  # fmt: skip
         self.hit_shape = wp.to_torch(b["hit_shape"])
         self.camera_pose = wp.to_torch(b["camera_pose"])
         image = wp.to_torch(b["image"])

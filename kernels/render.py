@@ -1,6 +1,6 @@
 """Batched ray casting of primitive shapes: one thread per pixel of every world, one launch.
 
-Four kernels, each with one launcher:
+Five kernels, each with one launcher:
 
 - :func:`compute_camera_poses` (one thread per world): a look-at camera per world, aimed at a
   body's origin from a fixed eye point (or one that follows the body horizontally), z up.
@@ -18,6 +18,9 @@ Four kernels, each with one launcher:
   set: each shape's bounding sphere projected to a pixel rectangle, and the ground box its
   shadows can fall in, so that a pixel tests only the shapes that can cover it and most ground
   pixels cast no shadow ray. The image is the same with or without it (test).
+- :func:`compute_pixel_masks` (one thread per world and row or column), after the bounds: a bit
+  per shape for each image row and column inside its rectangle, so a pixel finds its shapes by
+  one AND of two words instead of one rectangle test per shape.
 
 Shape types and scales follow Newton (``newton.GeoType`` and ``Model.shape_scale``): sphere
 (radius), capsule (radius, half-height of the cylinder part, axis local z), ellipsoid (three
@@ -28,6 +31,10 @@ colours are linear-light RGB in [0, 1] on input and display (gamma 2.2) RGB in [
 from __future__ import annotations
 
 import warp as wp
+
+# Approximate division, square roots and transcendentals (CUDA --use_fast_math, -ffast-math on the CPU): a
+# picture for CLIP needs no correctly rounded last bit, and every pixel pays for them.
+wp.set_module_options({"fast_math": True})
 
 __all__ = [
     "GEO_SPHERE",
@@ -51,6 +58,9 @@ __all__ = [
     "launch_shape_poses",
     "compute_screen_bounds",
     "launch_screen_bounds",
+    "compute_pixel_masks",
+    "mask_words",
+    "allocate_bounds",
     "launch_render_worlds",
 ]
 
@@ -269,51 +279,87 @@ def _trace_shapes(
     shape_scale: wp.array[wp.vec3],
     shape_count: int,
     any_hit: int,
-    shape_rect: wp.array2d[wp.vec4],
-    use_rect: int,
-    pi: float,
-    pj: float,
+    row_mask: wp.array3d[wp.uint32],
+    col_mask: wp.array3d[wp.uint32],
+    use_masks: int,
+    i: int,
+    j: int,
 ):
     """Nearest shape hit by a world-frame ray before ``t_max``: (t, shape index or -1). ``any_hit``: stop at the first.
 
-    With ``use_rect``, shapes whose screen rectangle ``shape_rect[w, s]`` (rows, columns) misses
-    pixel (``pi``, ``pj``) are skipped: only for rays from the camera through that pixel."""
+    With ``use_masks``, only the shapes whose screen rectangle holds pixel (row ``i``, column ``j``)
+    are tested: the set bits of ``row_mask[w, i] & col_mask[w, j]`` (:func:`compute_pixel_masks`); only
+    for rays from the camera through that pixel."""
     best_t = t_max
     best_s = int(-1)
-    for s in range(shape_count):
-        if use_rect != 0:
-            r = shape_rect[w, s]
-            if pi < r[0] or pi > r[1] or pj < r[2] or pj > r[3]:
-                continue
-        X = shape_pose[w, s]
-        typ = shape_type[s]
-        scale = shape_scale[s]
-        # bounding sphere about the shape origin: skip unless it is hit in front of the best so far
-        radius = shape_bounding_radius(typ, scale)
-        oc = ro - wp.transform_get_translation(X)
-        b = wp.dot(oc, rd)
-        c = wp.dot(oc, oc) - radius * radius
-        disc = b * b - c
-        if disc < 0.0 or (c > 0.0 and b > 0.0):
-            continue
-        if -b - wp.sqrt(disc) >= best_t:
-            continue
-        q = wp.transform_get_rotation(X)
-        t = intersect_shape(typ, wp.quat_rotate_inv(q, oc), wp.quat_rotate_inv(q, rd), scale)
-        if t > 0.0 and t < best_t:
-            best_t = t
-            best_s = s
-            if any_hit != 0:
+    if use_masks == 0:
+        for s in range(shape_count):
+            best_t, best_s, stop = _test_shape(w, s, ro, rd, best_t, best_s, shape_pose, shape_type, shape_scale, any_hit)
+            if stop != 0:
                 break
+        return best_t, best_s
+    for k in range(row_mask.shape[2]):
+        m = row_mask[w, i, k] & col_mask[w, j, k]
+        s = k * 32
+        while m != wp.uint32(0):
+            if (m & wp.uint32(1)) != wp.uint32(0):
+                best_t, best_s, stop = _test_shape(w, s, ro, rd, best_t, best_s, shape_pose, shape_type, shape_scale,
+                                                   any_hit)  # fmt: skip
+                if stop != 0:
+                    return best_t, best_s
+            m = m >> wp.uint32(1)
+            s += 1
     return best_t, best_s
 
 
 @wp.func
+def _test_shape(
+    w: int,
+    s: int,
+    ro: wp.vec3,
+    rd: wp.vec3,
+    best_t: float,
+    best_s: int,
+    shape_pose: wp.array2d[wp.transform],
+    shape_type: wp.array[wp.int32],
+    shape_scale: wp.array[wp.vec3],
+    any_hit: int,
+):
+    """One shape against the ray: the nearer of (``best_t``, ``best_s``) and its hit, and 1 if an any-hit query may stop."""
+    X = shape_pose[w, s]
+    typ = shape_type[s]
+    scale = shape_scale[s]
+    # bounding sphere about the shape origin: skip unless it is hit in front of the best so far
+    radius = shape_bounding_radius(typ, scale)
+    oc = ro - wp.transform_get_translation(X)
+    b = wp.dot(oc, rd)
+    c = wp.dot(oc, oc) - radius * radius
+    disc = b * b - c
+    if disc < 0.0 or (c > 0.0 and b > 0.0):
+        return best_t, best_s, 0
+    if -b - wp.sqrt(disc) >= best_t:
+        return best_t, best_s, 0
+    q = wp.transform_get_rotation(X)
+    t = intersect_shape(typ, wp.quat_rotate_inv(q, oc), wp.quat_rotate_inv(q, rd), scale)
+    if t > 0.0 and t < best_t:
+        return t, s, any_hit
+    return best_t, best_s, 0
+
+
+@wp.func
+def _gamma(x: float) -> float:
+    """x ** (1 / 2.2) for x in [0, 1] from three square roots (a minimax fit; error under 1.1e-3, a quarter
+    of a uint8 step, and under 7e-4 above x = 1e-4): three ``pow`` calls per pixel took a quarter of the CPU
+    render time."""
+    s1 = wp.sqrt(wp.clamp(x, 0.0, 1.0))
+    s2 = wp.sqrt(s1)
+    s3 = wp.sqrt(s2)
+    return wp.clamp(0.93015603 * s1 + 0.14339662 * s2 - 0.02588254 * s3 - 0.04833501 * s1 * s1, 0.0, 1.0)
+
+
+@wp.func
 def _linear_to_display(c: wp.vec3) -> wp.vec3:
-    g = 1.0 / 2.2
-    return wp.vec3(
-        wp.pow(wp.clamp(c[0], 0.0, 1.0), g), wp.pow(wp.clamp(c[1], 0.0, 1.0), g), wp.pow(wp.clamp(c[2], 0.0, 1.0), g)
-    )
+    return wp.vec3(_gamma(c[0]), _gamma(c[1]), _gamma(c[2]))
 
 
 @wp.func
@@ -326,18 +372,19 @@ def _shade_ray(
     shape_scale: wp.array[wp.vec3],
     shape_color: wp.array[wp.vec3],
     params: RenderParams,
-    shape_rect: wp.array2d[wp.vec4],
+    row_mask: wp.array3d[wp.uint32],
+    col_mask: wp.array3d[wp.uint32],
     shadow_box: wp.array[wp.vec4],
-    pi: float,
-    pj: float,
+    i: int,
+    j: int,
 ):
-    """Linear RGB seen along the camera ray through pixel (``pi``, ``pj``), and the index of the shape
-    hit (-1: ground or sky). ``shape_color`` is linear RGB."""
+    """Linear RGB seen along the camera ray through pixel (row ``i``, column ``j``), and the index of the
+    shape hit (-1: ground or sky). ``shape_color`` is linear RGB."""
     t_ground = float(1.0e30)
     if rd[2] < 0.0 and ro[2] > 0.0:
         t_ground = -ro[2] / rd[2]
     t, s = _trace_shapes(w, ro, rd, t_ground, shape_pose, shape_type, shape_scale, params.shape_count, 0,
-                         shape_rect, params.cull, pi, pj)
+                         row_mask, col_mask, params.cull, i, j)
     L = params.light_dir
     if params.silhouette != 0:
         if s >= 0:
@@ -372,7 +419,7 @@ def _shade_ray(
                 trace = 0
         if trace != 0:
             t_block, s_block = _trace_shapes(w, p + n * _SHADOW_BIAS, L, 1.0e30, shape_pose, shape_type, shape_scale,
-                                             params.shape_count, 1, shape_rect, 0, pi, pj)  # fmt: skip
+                                             params.shape_count, 1, row_mask, col_mask, 0, i, j)  # fmt: skip
             if s_block >= 0:
                 lit = 0.0
     # hemisphere ambient: surfaces facing down see the ground, facing up the sky
@@ -515,6 +562,37 @@ def compute_screen_bounds(
 
 
 @wp.kernel
+def compute_pixel_masks(
+    shape_rect: wp.array2d[wp.vec4],
+    shape_count: int,
+    row_mask: wp.array3d[wp.uint32],
+    col_mask: wp.array3d[wp.uint32],
+):
+    """Bit s % 32 of word s / 32 of ``row_mask[w, k]`` (``col_mask[w, k]``): row (column) k lies within shape s's
+    screen rectangle. A pixel's rectangle test is then one AND of its row's and its column's words,
+    two loads instead of one per shape (thread (w, k), k up to the larger image side)."""
+    w, k = wp.tid()
+    x = float(k)
+    for word in range(row_mask.shape[2]):
+        rows = wp.uint32(0)
+        cols = wp.uint32(0)
+        bit = wp.uint32(1)
+        for b in range(32):
+            s = word * 32 + b
+            if s < shape_count:
+                r = shape_rect[w, s]
+                if x >= r[0] and x <= r[1]:
+                    rows = rows | bit
+                if x >= r[2] and x <= r[3]:
+                    cols = cols | bit
+            bit = bit << wp.uint32(1)
+        if k < row_mask.shape[1]:
+            row_mask[w, k, word] = rows
+        if k < col_mask.shape[1]:
+            col_mask[w, k, word] = cols
+
+
+@wp.kernel
 def render_worlds(
     camera_pose: wp.array[wp.transform],
     shape_pose: wp.array2d[wp.transform],
@@ -522,7 +600,8 @@ def render_worlds(
     shape_scale: wp.array[wp.vec3],
     shape_color: wp.array[wp.vec3],
     params: RenderParams,
-    shape_rect: wp.array2d[wp.vec4],
+    row_mask: wp.array3d[wp.uint32],
+    col_mask: wp.array3d[wp.uint32],
     shadow_box: wp.array[wp.vec4],
     image: wp.array3d[wp.vec3],
     hit_shape: wp.array3d[wp.int32],
@@ -545,8 +624,8 @@ def render_worlds(
             x = (2.0 * (float(j) + (float(sj) + 0.5) * inv_ss) / float(width) - 1.0) * tan_x
             y = (1.0 - 2.0 * (float(i) + (float(si) + 0.5) * inv_ss) / float(height)) * tan_y
             rd = wp.normalize(wp.quat_rotate(q, wp.vec3(x, y, -1.0)))
-            color, s = _shade_ray(w, ro, rd, shape_pose, shape_type, shape_scale, shape_color, params, shape_rect,
-                                  shadow_box, float(i), float(j))  # fmt: skip
+            color, s = _shade_ray(w, ro, rd, shape_pose, shape_type, shape_scale, shape_color, params, row_mask,
+                                  col_mask, shadow_box, i, j)  # fmt: skip
             acc = acc + color
             if si == centre and sj == centre:
                 hit_shape[w, i, j] = s
@@ -607,6 +686,20 @@ def launch_screen_bounds(camera_pose, shape_pose, shape_type, shape_scale, param
     )
 
 
+def mask_words(shape_count: int) -> int:
+    """uint32 words per row or column of the pixel masks (:func:`compute_pixel_masks`)."""
+    return max(1, (int(shape_count) + 31) // 32)
+
+
+def allocate_bounds(num_worlds: int, shape_count: int, height: int, width: int, device) -> tuple:
+    """Culling buffers for :func:`launch_render_worlds`: (shape_rect, shadow_box, row_mask, col_mask)."""
+    words = mask_words(shape_count)
+    return (wp.empty((num_worlds, max(shape_count, 1)), dtype=wp.vec4, device=device),
+            wp.empty(num_worlds, dtype=wp.vec4, device=device),
+            wp.zeros((num_worlds, height, words), dtype=wp.uint32, device=device),
+            wp.zeros((num_worlds, width, words), dtype=wp.uint32, device=device))  # fmt: skip
+
+
 def launch_render_worlds(
     camera_pose, shape_pose, shape_type, shape_scale, shape_color, params: RenderParams, image, hit_shape, *,
     bounds=None, device=None,
@@ -617,22 +710,26 @@ def launch_render_worlds(
     ``shape_type`` (shapes,) int32 Newton GeoType, ``shape_scale`` (shapes,) vec3 Newton scale [m],
     ``shape_color`` (shapes,) vec3 linear-RGB albedo, ``params``. Outputs: ``image`` (num_worlds, height,
     width) vec3 display RGB in [0, 1], ``hit_shape`` (num_worlds, height, width) int32 shape index or -1.
-    With ``params.cull``, the culling bounds are computed first, into ``bounds`` = (shape_rect,
-    shadow_box) if given (reused buffers), else into fresh arrays.
+    With ``params.cull``, the culling bounds and pixel masks are computed first, into ``bounds`` (reused
+    buffers from :func:`allocate_bounds`) if given, else into fresh arrays.
     """
     device = device or image.device
     n, height, width = image.shape
     if bounds is None:
-        count = shape_pose.shape[1] if params.cull else 1
-        bounds = (wp.empty((n, count), dtype=wp.vec4, device=device), wp.empty(n, dtype=wp.vec4, device=device))
-    shape_rect, shadow_box = bounds
+        bounds = allocate_bounds(n, shape_pose.shape[1] if params.cull else 0, height, width, device)
+    shape_rect, shadow_box, row_mask, col_mask = bounds
     if params.cull:
+        if row_mask.shape[2] < mask_words(params.shape_count) or row_mask.shape[1] != height or col_mask.shape[1] != width:
+            raise ValueError(f"pixel masks {row_mask.shape} / {col_mask.shape} do not fit {params.shape_count} shapes "
+                             f"and {height} x {width} images")
         launch_screen_bounds(camera_pose, shape_pose, shape_type, shape_scale, params, width, height, shape_rect,
                              shadow_box, device=device)  # fmt: skip
+        wp.launch(compute_pixel_masks, dim=(n, max(height, width)), inputs=[shape_rect, int(params.shape_count)],
+                  outputs=[row_mask, col_mask], device=device)  # fmt: skip
     wp.launch(
         render_worlds,
         dim=image.shape,
-        inputs=[camera_pose, shape_pose, shape_type, shape_scale, shape_color, params, shape_rect, shadow_box],
+        inputs=[camera_pose, shape_pose, shape_type, shape_scale, shape_color, params, row_mask, col_mask, shadow_box],
         outputs=[image, hit_shape],
         device=device,
     )

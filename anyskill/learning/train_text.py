@@ -56,7 +56,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     name or a scene USD (:func:`anyskill.scene.load_scene`): its object joins every world, the camera
     aims at it, the HLC observes it and the offline scorer gets its object phrases. ``fall_head_height``: a
     world whose head is lower has fallen and is reset (default ``FALL_HEAD_HEIGHT``, 0.15 m, the paper's rule).
-    ``compile_scorer``: run the offline scorer through ``torch.compile`` (:meth:`OfflineScorer.compile`)."""
+    ``compile_scorer``: run the scorer through ``torch.compile`` (:meth:`OfflineScorer.compile`, :meth:`ClipScorer.compile`)."""
     import warp as wp
 
     from ..envs import FALL_HEAD_HEIGHT, EnvConfig, HLCEnv, HumanoidEnv
@@ -101,7 +101,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
                                        clip_checkpoint=clip_checkpoint, scene_object=obj)
     if compile_scorer:
         if not hasattr(scorer, "compile"):
-            raise ValueError(f"--compile-scorer compiles the offline scorer only; this run scores with {scorer_name}")
+            raise ValueError(f"--compile-scorer compiles the offline scorer or CLIP; this run scores with {scorer_name}")
         scorer.compile()
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
     env = HLCEnv(base, frozen, scorer, text, cfg, text_reward=make_text_reward(reward, **reward_kwargs), scene_object=obj)

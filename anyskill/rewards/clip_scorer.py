@@ -92,15 +92,40 @@ class ClipScorer:
             x = F.interpolate(x, size=self.image_size, mode="bicubic", align_corners=False, antialias=True).clamp(0, 1)
         return (x - self.mean) / self.std
 
-    @torch.no_grad()
-    def encode_images(self, images: Tensor) -> Tensor:
-        """(N, D) unit image features."""
+    def _encode(self, images: Tensor) -> Tensor:
         x = self.preprocess(images)
         if self.pure_bf16:
             return F.normalize(self.model.encode_image(x.to(torch.bfloat16)).float(), dim=-1)
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             feats = self.model.encode_image(x)
         return F.normalize(feats.float(), dim=-1)
+
+    def compile(self, enabled: bool = True, log=print) -> "ClipScorer":
+        """Run the image path (preprocessing, encoder, normalisation) through ``torch.compile``, which fuses
+        the encoder's LayerNorms, GELUs and casts around its matrix products. The first call of each batch
+        size compiles; results match the eager path to bfloat16 rounding. If compiling fails, it says so in
+        one line and runs eagerly from then on. ``enabled=False`` goes back to the eager path."""
+        self._compiled = torch.compile(self._encode, dynamic=False) if enabled else None
+        self._compile_log = log
+        return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`encode_images` runs compiled (:meth:`compile`, and it has not failed)."""
+        return getattr(self, "_compiled", None) is not None
+
+    @torch.no_grad()
+    def encode_images(self, images: Tensor) -> Tensor:
+        """(N, D) unit image features."""
+        if self.compiled:
+            try:
+                return self._compiled(images)
+            except Exception as exc:  # noqa: BLE001  (a compiler failure; bad input fails the eager path below too)
+                self._compiled = None
+                reason = (str(exc).strip().splitlines() or [""])[0][:200]
+                self._compile_log(f"torch.compile of the CLIP image encoder failed ({type(exc).__name__}: {reason}); "
+                                  "running it eagerly")
+        return self._encode(images)
 
     def agent_features(self, env) -> Tensor:
         """(N, D) features of every world as the renderer draws it now."""

@@ -51,6 +51,27 @@ class TestLoading:
 
 
 class TestScorer:
+    def test_compiled_features_match_the_eager_ones(self, tiny):
+        model, _ = tiny
+        scorer = ClipScorer(model, open_clip.get_tokenizer("ViT-B-32"))
+        images = torch.rand(3, 32, 32, 3, generator=torch.Generator().manual_seed(1))
+        want = scorer.encode_images(images)
+        assert scorer.compile() is scorer and scorer.compiled
+        torch.testing.assert_close(scorer.encode_images(images), want, atol=1e-4, rtol=1e-4)
+        assert scorer.compiled  # it did not fall back
+        assert not scorer.compile(False).compiled
+
+    def test_a_failed_compile_falls_back_to_eager_in_one_line(self, tiny, monkeypatch):
+        def broken(*args):
+            raise RuntimeError("no backend here\nlong compiler trace")
+
+        monkeypatch.setattr(torch, "compile", lambda fn, **kw: broken)
+        said = []
+        scorer = ClipScorer(tiny[0], open_clip.get_tokenizer("ViT-B-32")).compile(log=said.append)
+        images = torch.rand(2, 32, 32, 3)
+        torch.testing.assert_close(scorer.encode_images(images), scorer._encode(images))
+        assert not scorer.compiled and len(said) == 1 and "RuntimeError: no backend here" in said[0]
+
     def test_images_are_normalised_with_clips_mean_and_std(self, tiny):
         model, _ = tiny
         scorer = ClipScorer(model, open_clip.get_tokenizer("ViT-B-32"))

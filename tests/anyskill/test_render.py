@@ -175,15 +175,20 @@ class TestCulling:
         rest(sim)
         r = BatchRenderer(sim, CameraConfig(width=64, height=64))
         r.render()
-        rect = wp.to_torch(r._buffers["shape_rect"])[:, : r.shape_count]  # (N, S, 4) rows, columns
+        shape_rect, shadow_box, row_mask, col_mask = r._buffers["bounds"]
+        rect = wp.to_torch(shape_rect)[:, : r.shape_count]  # (N, S, 4) rows, columns
         rows = torch.arange(64.0)[:, None, None, None]
         cols = torch.arange(64.0)[None, :, None, None]
         inside = (rows >= rect[..., 0]) & (rows <= rect[..., 1]) & (cols >= rect[..., 2]) & (cols <= rect[..., 3])
         assert inside.float().mean() < 0.1  # (pixel, shape) pairs left to test, of all
+        # the pixel masks hold the same (pixel, shape) pairs: bit s of row word & column word
+        both = wp.to_torch(row_mask)[:, :, None, 0].long() & wp.to_torch(col_mask)[:, None, :, 0].long()  # (N, H, W)
+        bits = (both[..., None] >> torch.arange(r.shape_count)) & 1  # (N, H, W, S)
+        assert torch.equal(bits.permute(1, 2, 0, 3).bool(), inside)
         hit = r.hit_shape.permute(1, 2, 0)  # (H, W, N)
         for s in range(r.shape_count):  # every pixel a shape covers is inside its rectangle
             assert inside[..., s][hit == s].all()
-        box = wp.to_torch(r._buffers["shadow_box"])  # (N, 4) x, y [m]: around the humanoid, not the floor
+        box = wp.to_torch(shadow_box)  # (N, 4) x, y [m]: around the humanoid, not the floor
         assert ((box[:, 1] - box[:, 0]) < 4.0).all() and ((box[:, 3] - box[:, 2]) < 4.0).all()
 
 

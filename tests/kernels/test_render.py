@@ -300,3 +300,29 @@ class TestRenderWorlds:
         assert fractional.any()
         assert set(np.unique(nine[~fractional, 0])) <= {0.0, 1.0}
         assert abs(nine[..., 0].sum() - one[..., 0].sum()) < 0.05 * one[..., 0].sum()
+
+    def test_culling_with_more_shapes_than_one_mask_word(self):
+        """40 spheres (two 32-bit mask words per row and column): culled and unculled renders agree exactly,
+        shapes past the first word included."""
+        rng = np.random.default_rng(3)
+        count, height, width = 40, 36, 44
+        centres = np.c_[rng.uniform(-0.8, 0.8, count), rng.uniform(-1.2, 1.2, count), rng.uniform(0.3, 1.8, count)]
+        poses = np.c_[centres, np.zeros((count, 3)), np.ones(count)].astype(np.float32)
+        shape_pose = wp.array(poses[None], dtype=wp.transform, device=DEV)
+        typ = wp.array(np.full(count, SPHERE, np.int32), dtype=wp.int32, device=DEV)
+        scale = wp.array(np.c_[rng.uniform(0.08, 0.2, count), np.zeros((count, 2))].astype(np.float32), dtype=wp.vec3, device=DEV)
+        color = wp.array(rng.uniform(0.2, 0.9, (count, 3)).astype(np.float32), dtype=wp.vec3, device=DEV)
+        target = wp.array(np.array([[[0, 0, 1.0, 0, 0, 0, 1]]], np.float32), dtype=wp.transform, device=DEV)
+        camera_pose = wp.zeros(1, dtype=wp.transform, device=DEV)
+        rk.launch_camera_poses(target, 0, (3.5, 0.4, 1.2), camera_pose)
+        out = {}
+        for cull in (0, 1):
+            p = make_params(60.0, shadows=1, light=(0.5, 0.3, 1.0))
+            p.shape_count, p.cull = count, cull
+            image = wp.zeros((1, height, width), dtype=wp.vec3, device=DEV)
+            hit = wp.zeros((1, height, width), dtype=wp.int32, device=DEV)
+            rk.launch_render_worlds(camera_pose, shape_pose, typ, scale, color, p, image, hit)
+            out[cull] = image.numpy(), hit.numpy()
+        np.testing.assert_array_equal(out[1][0], out[0][0])
+        np.testing.assert_array_equal(out[1][1], out[0][1])
+        assert (out[0][1] >= 32).any() and ((out[0][1] >= 0) & (out[0][1] < 32)).any()
