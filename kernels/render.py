@@ -60,6 +60,7 @@ __all__ = [
     "launch_screen_bounds",
     "compute_pixel_masks",
     "mask_words",
+    "RENDER_BLOCK_DIM",
     "allocate_bounds",
     "launch_render_worlds",
 ]
@@ -686,6 +687,13 @@ def launch_screen_bounds(camera_pose, shape_pose, shape_type, shape_scale, param
     )
 
 
+RENDER_BLOCK_DIM = 64
+"""Threads per block of :func:`render_worlds` (Warp's default is 256). Pixels of one image row do very different
+work (sky, ground, a shape or several, a shadow ray): on an H200, 4096 worlds, 224 x 224, no shadows, 64 ran
+543k-549k images/s against 442k-446k with 256 (128: 521k; 32: 543k); with shadows 369k-371k against 249k
+(session 26, ``benchmarks/render_h200_session26.json``)."""
+
+
 def mask_words(shape_count: int) -> int:
     """uint32 words per row or column of the pixel masks (:func:`compute_pixel_masks`)."""
     return max(1, (int(shape_count) + 31) // 32)
@@ -732,4 +740,5 @@ def launch_render_worlds(
         inputs=[camera_pose, shape_pose, shape_type, shape_scale, shape_color, params, row_mask, col_mask, shadow_box],
         outputs=[image, hit_shape],
         device=device,
+        block_dim=RENDER_BLOCK_DIM,
     )

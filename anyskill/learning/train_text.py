@@ -353,6 +353,8 @@ class _ChunkedLearn:
                 self.runner.current_learning_iteration += 1
             # worlds in lockstep would all time out in the same rollout step: spread their episode lengths
             self.runner.learn(k, init_at_random_ep_len=self.lockstep)
+            if self.runner.logger.writer is not None:  # rsl-rl opens a new writer, a new event file, in every learn()
+                self.runner.logger.init_logging_writer = lambda: None  # keep the first for the pieces after
             self.lockstep = False
             self.done += k
             n -= k

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -97,6 +98,8 @@ def test_the_policy_kept_is_the_best_scored_one_and_the_pieces_leave_no_extra_ch
         torch.testing.assert_close(v, best[k])
     # the pieces rsl-rl's learn() was called in left no extra checkpoints (save_interval 100: the first, the last)
     assert sorted(p.name for p in (tmp_path / "run").glob("model_*.pt")) == ["model_0.pt", "model_4.pt", "model_best.pt"]
+    assert len(list((tmp_path / "run").glob("events.out.tfevents.*"))) == 1  # one TensorBoard writer for all the pieces
+    assert sorted(_logged_iterations(tmp_path / "run")) == [0, 1, 2, 3, 4]
 
 
 def _logged_iterations(run_dir) -> list[int]:
@@ -213,6 +216,7 @@ def test_episode_lengths_are_spread_whenever_every_world_was_just_reset(tmp_path
 
     class Runner:  # records how rsl-rl's learn was asked to start
         cfg, current_learning_iteration, calls = {"save_interval": 1}, 0, []
+        logger = SimpleNamespace(writer=None)  # no TensorBoard
 
         def learn(self, n, init_at_random_ep_len=False):
             self.calls.append((n, init_at_random_ep_len))
