@@ -63,7 +63,9 @@ render-motion: $(STAMP)
 bench-llc: $(STAMP)
 	$(PY) -m anyskill.cli bench-llc $(BENCH_LLC_ARGS)
 
-# Images/s of our renderer vs Newton's SensorCamera, and render + CLIP ViT-B/32 encoding (GPU: 256, 1024, 4096 worlds).
+# Images/s of our renderer vs Newton's SensorCamera, and render + CLIP ViT-B/32 encoding (GPU: 256, 1024, 4096 worlds;
+# --compile-clip: also the encoder through torch.compile, on a GPU).
+BENCH_RENDER_ARGS ?= --compile-clip
 bench-render: $(STAMP)
 	$(PY) -m anyskill.cli bench-render $(BENCH_RENDER_ARGS)
 

@@ -73,7 +73,7 @@ text)
   done
   wait
   tails /tmp/text
-  tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' . ;;
+  tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;
 sweep)
   minutes=$1; text=$2; shift 2
   llc=${LLC:-$PWD/models/llc_default.pt}
@@ -89,7 +89,7 @@ sweep)
   wait
   python -m anyskill.cli text-baselines "$text" --scorer offline --llc "$llc" --out /tmp/sweep/baselines.json > /tmp/sweep/baselines.log 2>&1
   tails /tmp/sweep
-  tar czf "$OUT/sweep_runs.tgz" -C /tmp/sweep --exclude='model_*.pt' --exclude='*.log' . ;;
+  tar czf "$OUT/sweep_runs.tgz" -C /tmp/sweep --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;
 main)
   minutes=$1; text=$2; shift 2
   mkdir -p /tmp/main
@@ -98,11 +98,11 @@ main)
   echo "{\"train_text_wall_s\": $(( $(date +%s) - start ))}" > /tmp/main/wall.json
   python -m anyskill.cli text-baselines "$text" --scorer offline --out /tmp/main/baselines.json > /tmp/main/baselines.log 2>&1
   tails /tmp/main
-  tar czf "$OUT/main_run.tgz" -C /tmp/main --exclude='model_*.pt' --exclude='*.log' . ;;
+  tar czf "$OUT/main_run.tgz" -C /tmp/main --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;  # states: 111 MB at 1024 worlds
 bench)
   minutes=$1; shift
-  python -m anyskill.cli bench-render --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5
-  python -m anyskill.cli bench-text --scorer clip-untrained --compare-projection --max-minutes "$minutes" \
+  python -m anyskill.cli bench-render --compile-clip --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5
+  python -m anyskill.cli bench-text --scorer clip-untrained --compile-scorer --compare-projection --max-minutes "$minutes" \
     --out "$OUT/bench_text_clip_untrained.json" 2>&1 | quiet | tail -5 ;;
 shipped-then-llc)
   minutes=$1
