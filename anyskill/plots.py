@@ -19,8 +19,10 @@ def read_scalars(log_dir: str | Path) -> dict[str, tuple[list[int], list[float]]
     return {t: ([e.step for e in acc.Scalars(t)], [e.value for e in acc.Scalars(t)]) for t in acc.Tags()["scalars"]}
 
 
-def plot_scalars(log_dir: str | Path, tags: list[str], out: str | Path, *, title: str | None = None, cols: int = 3) -> Path:
-    """One small panel per tag (those present), written to ``out`` as PNG."""
+def plot_scalars(log_dir: str | Path, tags: list[str], out: str | Path, *, title: str | None = None, cols: int = 3,
+                 marks: list[int] | None = None) -> Path:
+    """One small panel per tag (those present), written to ``out`` as PNG; ``marks``: iterations drawn as faint
+    dotted vertical lines in every panel (e.g. where every world was restarted)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -34,6 +36,8 @@ def plot_scalars(log_dir: str | Path, tags: list[str], out: str | Path, *, title
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.6 * rows), squeeze=False)
     for ax, tag in zip(axes.flat, tags):
         steps, values = data[tag]
+        for m in marks or ():
+            ax.axvline(m, color="0.6", lw=0.6, ls=":", zorder=0)
         ax.plot(steps, values, lw=1.2)
         ax.set_title(tag, fontsize=9)
         ax.set_xlabel("iteration", fontsize=8)
