@@ -174,7 +174,8 @@ def _cmd_train_text(args) -> None:
     runner = train_text(env, train_cfg, run_dir, iterations=args.iterations, projection_warmup=warmup,
                         projection_check_every=args.projection_check_every,
                         projection_refit_every=args.projection_refit_every,
-                        max_seconds=budget, init_latent=init_latent, select_every=args.select_every, resume=args.resume)
+                        max_seconds=budget, init_latent=init_latent, select_every=args.select_every, resume=args.resume,
+                        verbose=args.verbose)
     if runner.selection is not None:
         sel = runner.selection.as_dict()
         print(f"kept the policy after {sel['kept_iteration']} iterations: score {sel['kept_score_falls_as_zero']} (steps "
@@ -672,6 +673,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--llc", default=None, help="exported LLC (default: models/llc_default.pt)")
     p.add_argument("--scorer", default="auto", choices=("auto", "clip", "offline"),
                    help="auto: CLIP if its weights are at hand, else the offline scorer")
+    p.add_argument("--verbose", action="store_true",
+                   help="also print rsl-rl's per-iteration block (left out beside the progress bar; TensorBoard has it)")
     p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")
     p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus"))
     p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")

@@ -387,7 +387,7 @@ class _TimeUp(Exception):
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,
                projection_warmup: int | None = None, projection_check_every: int = 10, projection_refit_every: int = 10,
                max_seconds: float | None = None, init_latent: torch.Tensor | None = None, select_every: int = 0,
-               resume: bool = False):
+               resume: bool = False, verbose: bool = False):
     """Train PPO on ``hlc_env`` into ``run_dir`` (atomic checkpoints, TensorBoard); returns the runner,
     whose ``text_history`` lists (seconds, iteration, mean similarity) after every update.
 
@@ -410,7 +410,11 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
     normaliser state, iteration count; the selection's history and best actor) up to ``iterations`` in
     all; ``init_latent`` is then ignored. Not for projection runs (their training pairs are not saved).
     Ctrl-C saves the last finished iteration as ``model_<i>.pt`` (and ``selection.json``) and re-raises.
+    With ``progress`` the progress bar shows the mean similarity and rsl-rl's per-iteration console block is
+    left out (TensorBoard still gets every number); ``verbose`` prints it too.
     """
+    import contextlib
+    import io
     import time
 
     from tqdm import tqdm
@@ -452,7 +456,11 @@ def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int
         return out
 
     def log_then_check_time(*args, **kwargs):  # the iteration is logged before a time-up ends the run
-        log(*args, **kwargs)
+        # rsl-rl prints ~20 lines per iteration, which break the progress bar: TensorBoard has them
+        with contextlib.redirect_stdout(io.StringIO()) if progress and not verbose else contextlib.nullcontext():
+            log(*args, **kwargs)
+        if progress:
+            bar.set_postfix(similarity=f"{float(hlc_env.similarity.mean()):.3f}", refresh=False)
         if deadline is not None and time.time() > deadline:
             raise _TimeUp
 

@@ -594,3 +594,13 @@ def test_most_worlds_on_the_ground_is_said_in_words(capsys):
     assert capsys.readouterr().out == ""
     _print_down_warning({"down_rate": 0.75, "num_worlds": 16, "down_head_height": 0.5})
     assert "75% of the 16 evaluation worlds ended on the ground" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_the_progress_bar_replaces_rsl_rls_console_block_unless_verbose(tmp_path, capsys, verbose):
+    cfg = _tiny_cfg(2, save_interval=100, hidden=8)
+    train_text(_stand_in_env(2, episode_length=10), cfg, tmp_path / "run", iterations=2, progress=True, verbose=verbose)
+    out = capsys.readouterr()
+    assert ("Learning iteration" in out.out) == verbose
+    assert "similarity=" in out.err  # the bar's postfix
+    assert sorted(_logged_iterations(tmp_path / "run")) == [0, 1]  # TensorBoard has every iteration either way
