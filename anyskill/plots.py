@@ -20,15 +20,16 @@ def read_scalars(log_dir: str | Path) -> dict[str, tuple[list[int], list[float]]
 
 
 def plot_scalars(log_dir: str | Path, tags: list[str], out: str | Path, *, title: str | None = None, cols: int = 3,
-                 marks: list[int] | None = None) -> Path:
+                 marks: list[int] | None = None, scalars: dict | None = None) -> Path:
     """One small panel per tag (those present), written to ``out`` as PNG; ``marks``: iterations drawn as faint
-    dotted vertical lines in every panel (e.g. where every world was restarted)."""
+    dotted vertical lines in every panel (e.g. where every world was restarted); ``scalars``: what
+    :func:`read_scalars` returned for ``log_dir``, if the caller has read it already."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = read_scalars(log_dir)
+    data = read_scalars(log_dir) if scalars is None else scalars
     tags = [t for t in tags if t in data]
     if not tags:
         raise ValueError(f"none of the requested scalars are in {log_dir}")

@@ -749,11 +749,12 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         try:
             # every policy selection restarts all worlds at spread episode lengths: the short episodes just after
             # pull the episode means down for a few iterations (dotted lines), training is not lost there
-            marks = read_scalars(logs).get("Selection/score_falls_as_zero", ([], []))[0][1:-1]
+            scalars = read_scalars(logs)
+            marks = scalars.get("Selection/score_falls_as_zero", ([], []))[0][1:-1]
             plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length",
                                 "Loss/value", "Policy/mean_std", "Selection/score_falls_as_zero"], out_dir / "curves.png",
                          title=f"HLC: {env.text}" + ("  (dotted: policy selections, every world restarted)" if marks else ""),
-                         marks=marks)
+                         marks=marks, scalars=scalars)
         except ValueError as exc:  # nothing logged yet (a run stopped in its first iteration)
             print(f"no curves.png: {exc}")
     return scores

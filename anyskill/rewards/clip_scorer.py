@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from .compiled import CompiledOrEager
+
 __all__ = ["ClipUnavailable", "load_clip", "clip_weights_cached", "ClipScorer"]
 
 DEFAULT_MODEL = "ViT-B-32"
@@ -84,6 +86,7 @@ class ClipScorer:
         self.mean = torch.tensor(mean, device=self.device).view(1, 3, 1, 1)
         self.std = torch.tensor(std, device=self.device).view(1, 3, 1, 1)
         self.context_length = getattr(tokenizer, "context_length", 77)
+        self._compiled: CompiledOrEager | None = None  # see compile()
 
     def preprocess(self, images: Tensor) -> Tensor:
         """(N, H, W, 3) in [0, 1] -> (N, 3, h, w) resized to the model's input and normalised."""
@@ -105,27 +108,18 @@ class ClipScorer:
         the encoder's LayerNorms, GELUs and casts around its matrix products. The first call of each batch
         size compiles; results match the eager path to bfloat16 rounding. If compiling fails, it says so in
         one line and runs eagerly from then on. ``enabled=False`` goes back to the eager path."""
-        self._compiled = torch.compile(self._encode, dynamic=False) if enabled else None
-        self._compile_log = log
+        self._compiled = CompiledOrEager(self._encode, "the CLIP image encoder", log) if enabled else None
         return self
 
     @property
     def compiled(self) -> bool:
         """Whether :meth:`encode_images` runs compiled (:meth:`compile`, and it has not failed)."""
-        return getattr(self, "_compiled", None) is not None
+        return self._compiled is not None and self._compiled.compiled
 
     @torch.no_grad()
     def encode_images(self, images: Tensor) -> Tensor:
         """(N, D) unit image features."""
-        if self.compiled:
-            try:
-                return self._compiled(images)
-            except Exception as exc:  # noqa: BLE001  (a compiler failure; bad input fails the eager path below too)
-                self._compiled = None
-                reason = (str(exc).strip().splitlines() or [""])[0][:200]
-                self._compile_log(f"torch.compile of the CLIP image encoder failed ({type(exc).__name__}: {reason}); "
-                                  "running it eagerly")
-        return self._encode(images)
+        return self._compiled(images) if self.compiled else self._encode(images)
 
     def agent_features(self, env) -> Tensor:
         """(N, D) features of every world as the renderer draws it now."""

@@ -36,6 +36,7 @@ from .instruction_text import OPPOSITE as _OPPOSITE
 from .instruction_text import named_directions as _named_directions
 from .instruction_text import named_vertical as _named_vertical
 from .instruction_text import check_instruction, mirror_sides, signed_clauses, split_clauses
+from .compiled import CompiledOrEager
 from .pose_captioner import PoseCaptioner
 from .scorer_calibration import load_calibration
 
@@ -511,7 +512,7 @@ class OfflineScorer:
         self._init_activities()
         if prior is not None:
             self.set_prior(prior)
-        self._compiled, self._compile_log = None, print  # see compile()
+        self._compiled: CompiledOrEager | None = None  # see compile()
 
     def _init_activities(self) -> None:
         """Activity embeddings (K, E) (each the normalised mean of its texts') and unit posecode vectors (K, P)."""
@@ -565,14 +566,13 @@ class OfflineScorer:
         cold, seconds from the inductor cache); results match the eager path to float rounding. If
         compiling fails, it says so in one line and runs eagerly from then on. ``enabled=False`` goes back
         to the eager path."""
-        self._compiled = torch.compile(_state_features, dynamic=False) if enabled else None
-        self._compile_log = log
+        self._compiled = CompiledOrEager(_state_features, "the offline scorer", log) if enabled else None
         return self
 
     @property
     def compiled(self) -> bool:
         """Whether :meth:`features_from_state` runs compiled (:meth:`compile`, and it has not failed)."""
-        return self._compiled is not None
+        return self._compiled is not None and self._compiled.compiled
 
     def features_from_state(self, body_pos: Tensor, body_rot: Tensor | None = None, root_lin_vel: Tensor | None = None,
                             root_ang_vel: Tensor | None = None) -> Tensor:  # fmt: skip
@@ -582,15 +582,9 @@ class OfflineScorer:
         ``root_lin_vel`` / ``root_ang_vel`` (N, 3) [m/s], [rad/s] world; see
         :meth:`PoseCaptioner.activations`.
         """
-        if self.compiled:
-            try:
-                return self._compiled(self.captioner, self.space, body_pos, root_lin_vel, root_ang_vel, self.prior,
-                                      self.phrase_weights, self.phrase_embeddings)  # fmt: skip
-            except Exception as exc:  # noqa: BLE001  (a compiler failure; bad input fails the eager path below too)
-                self._compiled = None
-                reason = (str(exc).strip().splitlines() or [""])[0][:200]
-                self._compile_log(f"torch.compile of the offline scorer failed ({type(exc).__name__}: {reason}); "
-                                  "running it eagerly")
+        if self.compiled:  # body_rot: the captioner takes it for the interface only
+            return self._compiled(self.captioner, self.space, body_pos, root_lin_vel, root_ang_vel, self.prior,
+                                  self.phrase_weights, self.phrase_embeddings)  # fmt: skip
         active = self.captioner.activations(body_pos, body_rot, root_lin_vel, root_ang_vel)
         return self.features_from_activations(active)
 
