@@ -805,10 +805,12 @@ def main(argv: list[str] | None = None) -> None:
                    help="[m] a world whose head is lower has fallen and is reset (default: 0.5, "
                         "anyskill.envs.DOWN_HEAD_HEIGHT, which also resets one lying on its side; 0.15 is the "
                         "rule the shipped LLC learned under, and it learned to lie down; a resumed run keeps its own)")
-    p.add_argument("--root-velocity", choices=("data", "differences"), default=None,
+    p.add_argument("--root-velocity", choices=("data", "differences", "step"), default=None,  # motion.ROOT_VELOCITIES
                    help="the clips' root velocities, which the discriminator sees beside the simulator's: the data's "
-                        "(smoothed over ~2 frames; the default, as the shipped LLC learned) or central differences "
-                        "of the root's positions and rotations; recorded in the run and its export")
+                        "(smoothed over ~2 frames; the default, as the shipped LLC learned), central differences "
+                        "of the root's positions and rotations, or 'step': backward differences, with the simulator's "
+                        "measured the same way (its displacement over the control step, not its instantaneous "
+                        "velocity); recorded in the run and its export")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override a training config key, e.g. --set algorithm.learning_rate=1e-4 (repeatable; "
                         "a resumed run reuses its own)")

@@ -21,7 +21,13 @@ rotation plus the 28 hinge angles of ``HumanoidSpec.dof_names``.
 * Root velocities: the data's ``global_velocity[:, 0]`` / ``global_angular_velocity[:, 0]``
   (world frame, pelvis origin; the data smoothed them with a Gaussian of sigma = 2 frames), or with
   ``root_velocity="differences"`` central differences of the root's positions and rotations, taken the
-  way ``dof_vel`` is (the simulator's velocities are instantaneous, not smoothed).
+  way ``dof_vel`` is (the simulator's velocities are instantaneous, not smoothed), or with
+  ``root_velocity="step"`` backward differences (frame t against frame t-1), which is how a
+  ``HumanoidEnv`` built on such a library measures the simulator's root velocity too: the root's
+  displacement over the last control step. The simulator's instantaneous root velocity carries the
+  contact impulses of the last substep: with the shipped LLC its power at 9-15 Hz is 150-2000 times
+  the smoothed data's, a cue by which a discriminator tells any policy window from a clip
+  (``scripts/llc_feature_spectrum.py``).
 
 Units: metres, radians, seconds. Body order: ``skeleton.json``'s ``node_names`` = MJCF order.
 """
@@ -50,7 +56,7 @@ __all__ = ["MotionDataError", "MotionState", "Skeleton", "ClipEntry", "DofMap", 
 CATEGORIES_PATH = Path(__file__).resolve().parent / "data" / "motion_categories.json"
 LOCOMOTION = ("move_around", "act_in_place", "combined")
 ACTIONS = ("attack", "crawl", "jump", "dance", "usual")
-ROOT_VELOCITIES = ("data", "differences")  # MotionLib's root_velocity: the data's smoothed ones, or differences
+ROOT_VELOCITIES = ("data", "differences", "step")  # MotionLib's root_velocity: the data's smoothed ones, central or backward differences
 QUAT_NORM_TOL = 1e-3
 """Largest accepted | |q| - 1 | of a stored rotation (the data are rounded to 5 decimals)."""
 FIELDS = ("local_rotation_xyzw", "root_translation", "global_velocity", "global_angular_velocity", "local_translation",
@@ -207,14 +213,18 @@ def load_categories(path: Path = CATEGORIES_PATH) -> dict[str, tuple[str, str]]:
     return out
 
 
-def root_velocity_differences(root_pos: Tensor, root_rot: Tensor, fps: float) -> tuple[Tensor, Tensor]:
+def root_velocity_differences(root_pos: Tensor, root_rot: Tensor, fps: float, backward: bool = False) -> tuple[Tensor, Tensor]:
     """World-frame linear and angular root velocities (T, 3) of one clip from its positions (T, 3) and unit
     rotations xyzw (T, 4): central differences (one-sided at the ends) times fps, as ``dof_vel``; the angular
-    one is the rotation vector of q[t+1] q[t-1]^-1 over two frames' time."""
+    one is the rotation vector of q[t+1] q[t-1]^-1 over two frames' time. ``backward``: frame t against
+    frame t-1 (frame 0 against frame 1), the root's motion over the step that ended at frame t."""
     if root_pos.shape[0] < 2:
         return torch.zeros_like(root_pos), torch.zeros_like(root_pos)
     t = torch.arange(root_pos.shape[0])
-    nxt, prv = (t + 1).clamp(max=len(t) - 1), (t - 1).clamp(min=0)
+    if backward:
+        nxt, prv = t.clamp(min=1), (t - 1).clamp(min=0)
+    else:
+        nxt, prv = (t + 1).clamp(max=len(t) - 1), (t - 1).clamp(min=0)
     span = ((nxt - prv).to(root_pos.dtype) / fps).unsqueeze(-1)  # [s]: two frames, one at the ends
     turn = rot.quat_normalize(rot.quat_mul(root_rot[nxt], rot.quat_conjugate(root_rot[prv])))
     return (root_pos[nxt] - root_pos[prv]) / span, rot.quat_to_exp_map(turn) / span
@@ -347,7 +357,8 @@ class MotionLib:
     ~0.7 m/s, and the motion data stood 5 cm lower than a simulated humanoid can, a difference the
     discriminator could read. 0 keeps the data's heights, as LLCs exported before the lift were trained on
     (``FrozenLLC.ground_clearance``: an LLC is evaluated and driven on the data it learned).
-    ``root_velocity``: ``"data"`` (the clips' smoothed velocities) or ``"differences"`` (module docstring);
+    ``root_velocity``: ``"data"`` (the clips' smoothed velocities), ``"differences"`` or ``"step"`` (module
+    docstring; ``"step"`` also sets how a ``HumanoidEnv`` on this library measures the simulator's);
     recorded with the lift (``motion_options``).
     """
 
@@ -413,7 +424,7 @@ class MotionLib:
             if root_velocity == "data":
                 lin_vel, ang_vel = a["global_velocity"][:, 0], a["global_angular_velocity"][:, 0]
             else:
-                lin_vel, ang_vel = root_velocity_differences(root_pos, root_rot, float(a["fps"]))
+                lin_vel, ang_vel = root_velocity_differences(root_pos, root_rot, float(a["fps"]), backward=root_velocity == "step")
             clip = dict(root_pos=root_pos, root_rot=root_rot, root_lin_vel=lin_vel,
                         root_ang_vel=ang_vel, dof_pos=dof, dof_vel=dof_vel,
                         body_pos=body_pos, body_rot=body_rot, local_rot=local, dof_next=dof_next)  # fmt: skip

@@ -28,6 +28,8 @@ import warp as wp
 
 __all__ = [
     "gather_humanoid_state",
+    "step_root_velocity",
+    "clear_masked",
     "compute_humanoid_observations",
     "observation_size",
     "launch_gather_humanoid_state",
@@ -92,6 +94,45 @@ def gather_humanoid_state(
     for i in range(dof_q_index.shape[0]):
         dof_pos[w, i] = joint_q[w, dof_q_index[i]]
         dof_vel[w, i] = joint_qd[w, dof_qd_index[i]]
+
+
+@wp.kernel
+def step_root_velocity(
+    prev_root_pos: wp.array[wp.vec3],
+    prev_root_rot: wp.array[wp.quat],
+    root_pos: wp.array[wp.vec3],
+    root_rot: wp.array[wp.quat],
+    from_step: wp.array[wp.bool],
+    inv_dt: float,
+    root_lin_vel: wp.array[wp.vec3],
+    root_ang_vel: wp.array[wp.vec3],
+):
+    """Where ``from_step``: the root's velocity over the last control step, (p - p_prev) / dt and the rotation
+    vector of q q_prev^-1 over dt (world frame), in place of the instantaneous one; as
+    ``anyskill.motion.root_velocity_differences(..., backward=True)`` measures the clips'."""
+    w = wp.tid()
+    if not from_step[w]:
+        return
+    root_lin_vel[w] = (root_pos[w] - prev_root_pos[w]) * inv_dt
+    dq = wp.normalize(root_rot[w] * wp.quat_inverse(prev_root_rot[w]))
+    if dq[3] < 0.0:
+        dq = wp.quat(-dq[0], -dq[1], -dq[2], -dq[3])
+    v = wp.vec3(dq[0], dq[1], dq[2])
+    n = wp.length(v)
+    scale = 2.0 / wp.max(dq[3], 1e-8)
+    if n >= 1e-8:
+        scale = 2.0 * wp.atan2(n, dq[3]) / n
+    root_ang_vel[w] = v * (scale * inv_dt)
+
+
+@wp.kernel
+def clear_masked(mask: wp.array[wp.bool], flags: wp.array[wp.bool]):
+    """flags[w] = False where mask[w]; every flag True when ``mask`` is empty."""
+    w = wp.tid()
+    if mask.shape[0] == 0:
+        flags[w] = True
+    elif mask[w]:
+        flags[w] = False
 
 
 @wp.kernel

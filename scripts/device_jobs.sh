@@ -22,6 +22,9 @@
 #                                                        differences (the A/B of session 23's option), then both eval-llc
 #                                                        (EVAL=0: not; B_ARGS='...': the second run's own arguments
 #                                                        instead of --root-velocity differences; A_ARGS='...': the first's)
+#   bash scripts/device_jobs.sh slim                     the newest $RUN checkpoint slimmed (slim-llc) in 15 MB parts and
+#                                                        the run's config.json -> $OUT (what llc-carried resumes)
+#   bash scripts/device_jobs.sh bench-llc [ARGS]         bench-llc (default 4096 and 16,384 worlds) -> $OUT/bench_llc.json
 #   bash scripts/device_jobs.sh bench MINUTES            bench-render, then bench-text with ViT-B/32 (random weights)
 #                                                        in the loop, without and with the projection -> $OUT
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
@@ -99,6 +102,14 @@ main)
   python -m anyskill.cli text-baselines "$text" --scorer offline --out /tmp/main/baselines.json > /tmp/main/baselines.log 2>&1
   tails /tmp/main
   tar czf "$OUT/main_run.tgz" -C /tmp/main --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;  # states: 111 MB at 1024 worlds
+slim)
+  ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
+  slim="/tmp/${name}_$(basename "$ckpt")"
+  python -m anyskill.cli slim-llc "$ckpt" --out "$slim" 2>&1 | quiet | tail -1
+  split -b 15M "$slim" "$OUT/$(basename "$slim").part."
+  cp "$RUN/config.json" "$OUT/${name}_config.json" ;;
+bench-llc)
+  python -m anyskill.cli bench-llc --out "$OUT/bench_llc.json" "$@" 2>&1 | quiet | tail -8 ;;
 bench)
   minutes=$1; shift
   python -m anyskill.cli bench-render --compile-clip --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5

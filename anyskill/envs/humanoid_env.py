@@ -11,6 +11,11 @@ style rewards (LLC) and text rewards (HLC) are added by the learners that wrap i
 Observations are returned *after* resets, as rsl-rl expects; the rows each finished world had
 before its reset are in ``extras["observations_before_reset"]`` (what a discriminator needs
 for the last transition of an episode).
+
+The root velocity in the observations is the simulator's instantaneous one, unless the motion library
+measures the clips' as backward differences (``MotionLib(root_velocity="step")``): then the env measures
+the simulator's the same way, as the root's displacement and turn over the last control step (a world
+just reset: its start state's velocity), so that the discriminator compares like with like.
 """
 
 from __future__ import annotations
@@ -74,6 +79,8 @@ class HumanoidEnv(VecEnv):
             raise ValueError(f"EnvConfig.reset_mode must be 'reference' or 'default', got {cfg.reset_mode!r}")
         if cfg.reset_mode == "reference" and motion_lib is None:
             raise ValueError("EnvConfig.reset_mode='reference' needs a MotionLib (or use reset_mode='default')")
+        # the clips' root velocities as backward differences -> the simulator's measured over the step, alike
+        self.step_root_velocity = motion_lib is not None and getattr(motion_lib, "root_velocity", "data") == "step"
         self.num_envs = self.sim.num_worlds
         self.num_actions = len(self.spec.dofs)
         self.max_episode_length = cfg.episode_length
@@ -127,6 +134,10 @@ class HumanoidEnv(VecEnv):
         self.dof_vel = wp.zeros((n, d), dtype=wp.float32, device=dev)
         self.body_pos = wp.zeros((n, b), dtype=wp.vec3, device=dev)
         self.obs = wp.zeros((n, self.num_obs), dtype=wp.float32, device=dev)
+        self.prev_root_pos = wp.zeros(n, dtype=wp.vec3, device=dev)  # the root at the start of the control step
+        self.prev_root_rot = wp.zeros(n, dtype=wp.quat, device=dev)
+        self.root_velocity_from_step = wp.zeros(n, dtype=wp.bool, device=dev)  # False: just reset, keep its state's
+        self._no_worlds = wp.zeros(0, dtype=wp.bool, device=dev)
         self._episode_length = wp.zeros(n, dtype=wp.int32, device=dev)
         self.terminated = wp.zeros(n, dtype=wp.bool, device=dev)
         self.truncated = wp.zeros(n, dtype=wp.bool, device=dev)
@@ -191,6 +202,11 @@ class HumanoidEnv(VecEnv):
             i["body_index"], i["dof_q_index"], i["dof_qd_index"],
             self.root_pos, self.root_rot, self.root_lin_vel, self.root_ang_vel, self.dof_pos, self.dof_vel, self.body_pos,
         )
+        if self.step_root_velocity:
+            wp.launch(obs_kernels.step_root_velocity, dim=self.num_envs, device=self.wp_device,
+                      inputs=[self.prev_root_pos, self.prev_root_rot, self.root_pos, self.root_rot, self.root_velocity_from_step,
+                              float(self.cfg.sim.control_hz)],
+                      outputs=[self.root_lin_vel, self.root_ang_vel])
         obs_kernels.launch_humanoid_observations(
             self.root_pos, self.root_rot, self.root_lin_vel, self.root_ang_vel, self.dof_pos, self.dof_vel, self.body_pos,
             self.joint_dof_start, self.joint_dof_count, self.key_body_index, self.obs,
@@ -205,6 +221,11 @@ class HumanoidEnv(VecEnv):
 
     def _control_step(self) -> None:
         """Everything of one control step that runs on the device (the part captured in a graph)."""
+        if self.step_root_velocity:
+            wp.copy(self.prev_root_pos, self.root_pos)
+            wp.copy(self.prev_root_rot, self.root_rot)
+            wp.launch(obs_kernels.clear_masked, dim=self.num_envs, inputs=[self._no_worlds, self.root_velocity_from_step],
+                      device=self.wp_device)  # every world from the step (a kernel: the step is captured in a graph)
         if self.sim.cfg.pd_mode == PDMode.EXPLICIT:
             self.sim.simulate(pre_substep=self._apply_torques)
         else:
@@ -235,6 +256,9 @@ class HumanoidEnv(VecEnv):
             device=self.wp_device,
         )
         wp.launch(resets.advance_counter, dim=1, inputs=[self.reset_counter], device=self.wp_device)
+        if self.step_root_velocity:
+            wp.launch(obs_kernels.clear_masked, dim=self.num_envs, inputs=[self.reset_mask, self.root_velocity_from_step],
+                      device=self.wp_device)
         s.refresh_reset_worlds(self.reset_mask)
         self._refresh_observations()
 
@@ -293,6 +317,7 @@ class HumanoidEnv(VecEnv):
         fields = ("root_pos", "root_rot", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")
         values = [getattr(state, f).to(self.device, torch.float32) for f in fields]
         self.sim.set_joint_state(world_ids.to(self.device), *values)
+        wp.to_torch(self.root_velocity_from_step)[world_ids.to(self.device)] = False  # the given velocities
         self.episode_length_buf[world_ids] = 0
         self._refresh_observations()
         return self.get_observations()

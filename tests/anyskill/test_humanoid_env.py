@@ -177,3 +177,40 @@ class TestBadConfig:
     def test_missing_asset_names_the_path(self, tmp_path):
         with pytest.raises(FileNotFoundError, match="nothere.usda"):
             HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu", asset_path=str(tmp_path / "nothere.usda")), reset_mode="default"))
+
+
+class TestStepRootVelocity:
+    """On a library with ``root_velocity="step"`` the env measures the simulator's root velocity as the clips' are:
+    the root's displacement and turn over the control step, not the instantaneous velocity."""
+
+    @pytest.fixture(scope="class")
+    def step_env(self):
+        lib = MotionLib(device="cpu", clips=["h_amp_humanoid_walk.npz", "h_t_walk_normal_m.npz"], root_velocity="step")
+        return HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=N, device="cpu")), motion_lib=lib), lib
+
+    def test_velocity_over_the_step_and_a_reset_worlds_own(self, step_env, env):
+        from anyskill import rotations as rot
+
+        e, lib = step_env
+        assert e.step_root_velocity and not env.step_root_velocity
+        clips = torch.arange(N) % 2
+        times = torch.linspace(0.2, 1.5, N)
+        st = lib.state_at(clips, times)
+        e.reset_to(torch.arange(N), st)
+        np.testing.assert_allclose(e.obs_t.numpy(), _motion_obs(e, st), atol=2e-3)  # just reset: the state's own
+        pos0, rot0 = wp.to_torch(e.root_pos).clone(), wp.to_torch(e.root_rot).clone()
+        off, scale = wp.to_torch(e.action_offset), wp.to_torch(e.action_scale)
+        _, _, dones, _ = e.step(((lib.state_at(clips, times + 1 / 30).dof_pos - off) / scale).clamp(-1, 1))
+        assert not bool(dones.any())
+        pos1, rot1 = wp.to_torch(e.root_pos), wp.to_torch(e.root_rot)
+        lin, ang = wp.to_torch(e.root_lin_vel), wp.to_torch(e.root_ang_vel)
+        torch.testing.assert_close(lin, (pos1 - pos0) * 30.0, atol=1e-4, rtol=0)
+        turn = rot.quat_to_exp_map(rot.quat_normalize(rot.quat_mul(rot1, rot.quat_conjugate(rot0)))) * 30.0
+        torch.testing.assert_close(ang, turn, atol=1e-3, rtol=0)
+        assert float((lin - st.root_lin_vel).norm(dim=-1).mean()) > 1e-3  # it moved on from the start's velocity
+        # a world reset now starts with its start state's velocity; the others keep the step's
+        before = lin.clone()
+        e.reset(torch.tensor([0]))
+        start = lib.state_at(e.reset_clip_t[:1].long(), e.reset_time_t[:1])
+        torch.testing.assert_close(wp.to_torch(e.root_lin_vel)[0], start.root_lin_vel[0], atol=1e-4, rtol=0)
+        torch.testing.assert_close(wp.to_torch(e.root_lin_vel)[1:], before[1:])

@@ -99,6 +99,28 @@ def test_root_velocities_by_differences_are_exact_for_uniform_motion_and_near_th
         MotionLib(motions_dir, spec, clips=[WALK], root_velocity="smooth")
 
 
+def test_step_root_velocities_are_backward_differences(motions_dir, spec):
+    """``root_velocity="step"``: frame t against frame t-1 (frame 0 against frame 1), what the env measures in the
+    simulator with such a library; exact for uniform motion, and on a clip the central differences half a frame later."""
+    from anyskill import rotations as rot
+    from anyskill.motion import root_velocity_differences
+
+    t = torch.arange(20, dtype=torch.float64) / 30.0
+    pos = torch.stack((1.5 * t, -0.5 * t * t, torch.full_like(t, 0.9)), -1)  # y accelerates: backward != central
+    axis = torch.nn.functional.normalize(torch.tensor([0.3, -0.2, 1.0], dtype=torch.float64), dim=0)
+    q = rot.quat_from_axis_angle(axis.expand(20, 3), 2.0 * t)
+    lin, ang = root_velocity_differences(pos, q, 30.0, backward=True)
+    torch.testing.assert_close(lin[1:], (pos[1:] - pos[:-1]) * 30.0)
+    torch.testing.assert_close(lin[0], lin[1])
+    torch.testing.assert_close(ang, 2.0 * axis.expand(20, 3))
+    central, _ = root_velocity_differences(pos, q, 30.0)
+    assert float((lin[1:-1] - central[1:-1]).abs().max()) > 1e-3  # not the central ones
+    lib = MotionLib(motions_dir, spec, clips=[WALK], root_velocity="step")
+    f = lib.clip_frames(0)
+    torch.testing.assert_close(f.root_lin_vel[1:], (f.root_pos[1:] - f.root_pos[:-1]) * float(lib.fps[0]), atol=1e-4, rtol=0)
+    assert lib.motion_options["root_velocity"] == "step"
+
+
 def test_clips_are_lifted_so_that_a_flat_foot_stands_on_the_floor(lib, motions_dir, spec):
     """The data grounds the lowest joint (the ankle) at 1 mm; the foot box reaches 5 cm below it."""
     foot = spec.body("right_foot").geoms[0]
