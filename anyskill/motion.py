@@ -25,9 +25,9 @@ rotation plus the 28 hinge angles of ``HumanoidSpec.dof_names``.
   ``root_velocity="step"`` backward differences (frame t against frame t-1), which is how a
   ``HumanoidEnv`` built on such a library measures the simulator's root velocity too: the root's
   displacement over the last control step. The simulator's instantaneous root velocity carries the
-  contact impulses of the last substep: with the shipped LLC its power at 9-15 Hz is 150-2000 times
-  the smoothed data's, a cue by which a discriminator tells any policy window from a clip
-  (``scripts/llc_feature_spectrum.py``).
+  contact impulses of the last substep: under the shipped LLC its power at 9-15 Hz is 15-42 times the
+  smoothed data's (mean actions; 85-583 times with the training noise), a texture the clips lack
+  (``scripts/llc_feature_spectrum.py``; taking it away did not slow a fresh discriminator on the CPU: README).
 
 Units: metres, radians, seconds. Body order: ``skeleton.json``'s ``node_names`` = MJCF order.
 """

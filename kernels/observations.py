@@ -29,6 +29,7 @@ import warp as wp
 __all__ = [
     "gather_humanoid_state",
     "step_root_velocity",
+    "set_flags",
     "clear_masked",
     "compute_humanoid_observations",
     "observation_size",
@@ -126,12 +127,16 @@ def step_root_velocity(
 
 
 @wp.kernel
+def set_flags(flags: wp.array[wp.bool], value: wp.bool):
+    """flags[w] = value (a kernel, not ``fill_``, so that it is captured with the control step's graph)."""
+    flags[wp.tid()] = value
+
+
+@wp.kernel
 def clear_masked(mask: wp.array[wp.bool], flags: wp.array[wp.bool]):
-    """flags[w] = False where mask[w]; every flag True when ``mask`` is empty."""
+    """flags[w] = False where mask[w]."""
     w = wp.tid()
-    if mask.shape[0] == 0:
-        flags[w] = True
-    elif mask[w]:
+    if mask[w]:
         flags[w] = False
 
 

@@ -137,7 +137,6 @@ class HumanoidEnv(VecEnv):
         self.prev_root_pos = wp.zeros(n, dtype=wp.vec3, device=dev)  # the root at the start of the control step
         self.prev_root_rot = wp.zeros(n, dtype=wp.quat, device=dev)
         self.root_velocity_from_step = wp.zeros(n, dtype=wp.bool, device=dev)  # False: just reset, keep its state's
-        self._no_worlds = wp.zeros(0, dtype=wp.bool, device=dev)
         self._episode_length = wp.zeros(n, dtype=wp.int32, device=dev)
         self.terminated = wp.zeros(n, dtype=wp.bool, device=dev)
         self.truncated = wp.zeros(n, dtype=wp.bool, device=dev)
@@ -224,8 +223,7 @@ class HumanoidEnv(VecEnv):
         if self.step_root_velocity:
             wp.copy(self.prev_root_pos, self.root_pos)
             wp.copy(self.prev_root_rot, self.root_rot)
-            wp.launch(obs_kernels.clear_masked, dim=self.num_envs, inputs=[self._no_worlds, self.root_velocity_from_step],
-                      device=self.wp_device)  # every world from the step (a kernel: the step is captured in a graph)
+            wp.launch(obs_kernels.set_flags, dim=self.num_envs, inputs=[self.root_velocity_from_step, True], device=self.wp_device)
         if self.sim.cfg.pd_mode == PDMode.EXPLICIT:
             self.sim.simulate(pre_substep=self._apply_torques)
         else:
