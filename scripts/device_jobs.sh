@@ -2,9 +2,9 @@
 # GPU jobs of the device sessions (docs/gpu.md): run on the lent machine after the staging calls,
 #   bash scripts/device_jobs.sh llc MINUTES [ARGS]       train the LLC in $RUN (default /tmp/llc; ARGS go to
 #                                                        train-llc: --resume, --set K=V), export it to $OUT, with the
-#                                                        checkpoint slimmed (slim-llc) in 15 MB parts to carry it on
+#                                                        checkpoint slimmed as the slim job does, to carry it on
 #                                                        (SLIM=0: not): cat the parts into .llc-run/model_N.pt beside
-#                                                        the logs' config.json
+#                                                        the run's config.json
 #   bash scripts/device_jobs.sh llc-carried MINUTES [ARGS]  resume the run carried in .llc-run/ (a slim checkpoint and the
 #                                                        run's config.json, from an earlier session's llc job) in $RUN
 #   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest $RUN checkpoint -> $OUT
@@ -45,11 +45,8 @@ llc)
   ckpt=$(ls -t "$RUN"/model_*.pt | head -1)
   python -m anyskill.cli export-llc "$ckpt" --out "$RUN.export.pt" 2>&1 | quiet | tail -3
   cp "$RUN.export.pt" "$OUT/${name}_export.pt"
-  if [ "${SLIM:-1}" = 1 ]; then  # the run itself, small enough to bring back (a later session resumes it: llc-carried)
-    slim="/tmp/${name}_$(basename "$ckpt")"
-    python -m anyskill.cli slim-llc "$ckpt" --out "$slim" 2>&1 | quiet | tail -1
-    split -b 15M "$slim" "$OUT/$(basename "$slim").part."
-  fi
+  # the run itself, small enough to bring back (a later session resumes it: llc-carried)
+  [ "${SLIM:-1}" = 1 ] && RUN="$RUN" bash "$0" slim
   tar czf "$OUT/${name}_logs.tgz" -C "$RUN" --exclude='*.pt' . ;;
 llc-carried)
   minutes=$1; shift
