@@ -33,6 +33,7 @@ __all__ = [
     "clear_masked",
     "compute_humanoid_observations",
     "observation_size",
+    "velocity_columns",
     "launch_gather_humanoid_state",
     "launch_humanoid_observations",
 ]
@@ -42,6 +43,12 @@ def observation_size(joint_dof_counts: list[int], num_dofs: int, num_key_bodies:
     """Length of one observation row for joints with the given DOF counts (1 or 3 each)."""
     joint_obs = sum(6 if n == 3 else 1 for n in joint_dof_counts)
     return 1 + 6 + 3 + 3 + joint_obs + num_dofs + 3 * num_key_bodies
+
+
+def velocity_columns(joint_dof_counts: list[int], num_dofs: int) -> tuple[slice, slice]:
+    """The row's velocity columns: (root linear + angular velocity, joint velocities)."""
+    joint_obs = sum(6 if n == 3 else 1 for n in joint_dof_counts)
+    return slice(7, 13), slice(13 + joint_obs, 13 + joint_obs + num_dofs)
 
 
 @wp.func

@@ -11,9 +11,13 @@ on), then D and E go on training on them (``CALM.calm_update``, no simulator) un
 - the held-out policy windows: mean, the Spearman correlation with the body speed over the window, and the
   mean in the slowest and fastest quarter (a D that pays more for slower windows pays for standing still);
 - clip windows with their own latent (what D calls real), with another clip's latent (the mismatch D must
-  learn), and *still poses*: a clip frame held for 10 steps with its velocities zeroed, with that clip's latent.
+  learn), *still poses* (a clip frame held for 10 steps with its velocities zeroed) and the clip played at a
+  quarter of its speed (``MotionFeatures.slowed_windows``), both with that clip's latent.
 
 ``--disc-batch`` sets D's minibatch for the continued training (training uses 4096; 512 keeps a CPU run short).
+``--action-std S`` samples the policy's actions with std S instead of the run's (D trains on, and is measured on, those).
+``--slow-clip-weight W`` trains D on with the clips played slower as a further fake class (``CALM.slow_clip_weight``);
+at any weight it also measures the clips played at a quarter of their speed.
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
 
 WINDOW = 10
-VELOCITY_COLUMNS = (slice(7, 13), slice(65, 93))  # root linear / angular velocity, joint velocities
 
 
 def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -45,6 +48,8 @@ def main() -> None:
     ap.add_argument("--disc-batch", type=int, default=512)
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--slow-clip-weight", type=float, default=0.0)
+    ap.add_argument("--action-std", type=float, default=None, help="the std of the sampled actions (default: the run's)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     torch.set_num_threads(2)
@@ -77,19 +82,19 @@ def main() -> None:
                 speed.append(float((bodies[t - 1, n] - bodies[t - WINDOW, n]).norm(dim=-1).mean()) * 30 / (WINDOW - 1))
         return torch.stack(rows), torch.stack(lat), torch.stack(src), torch.tensor(speed)
 
-    std = float(train_cfg["actor"]["distribution_cfg"]["init_std"])
+    std = float(train_cfg["actor"]["distribution_cfg"]["init_std"]) if args.action_std is None else args.action_std
     windows, latents, sources, _ = collect(0, std)
     test = {"mean_actions": collect(10, 0.0), "sampled_actions": collect(10, std)}
     alg._policy_windows, alg._policy_latents, alg._policy_sources = windows, latents, sources
     alg._policy_valid = torch.ones(len(windows), dtype=torch.bool)
     alg.discriminator_batch_size = args.disc_batch
+    alg.slow_clip_weight = args.slow_clip_weight
 
     clips = feats.sample_clips(4000, torch.Generator().manual_seed(3))
     starts = feats.sample_starts(clips, enc.window, torch.Generator().manual_seed(4))
     real = feats.windows(clips, starts + enc.window - WINDOW, WINDOW)
-    still = real[:, -1:].expand(-1, WINDOW, -1).clone()
-    for cols in VELOCITY_COLUMNS:
-        still[..., cols] = 0.0
+    still = feats.slowed_windows(clips, starts + enc.window - WINDOW, WINDOW, torch.zeros(len(clips)))
+    quarter = feats.slowed_windows(clips, starts + enc.window - WINDOW, WINDOW, torch.full((len(clips),), 0.25))
     other = clips != torch.roll(clips, 1, 0)
 
     def reward(w, z):
@@ -102,7 +107,8 @@ def main() -> None:
             z_real = enc(feats.windows(clips, starts, enc.window))
         out = {"clip_own_latent": float(reward(real, z_real).mean()),
                "clip_other_latent": float(reward(real[other], torch.roll(z_real, 1, 0)[other]).mean()),
-               "still_pose_own_latent": float(reward(still, z_real).mean())}
+               "still_pose_own_latent": float(reward(still, z_real).mean()),
+               "clip_quarter_speed_own_latent": float(reward(quarter, z_real).mean())}
         for name, (w, _, src, speed) in test.items():
             with torch.inference_mode():
                 z_now = enc(feats.windows(src[:, 0], src[:, 1], enc.window))  # as calm_update re-encodes them
@@ -115,6 +121,7 @@ def main() -> None:
         return out
 
     result = {"checkpoint": str(ckpt), "updates_in_checkpoint": done_before, "disc_batch": args.disc_batch,
+              "slow_clip_weight": args.slow_clip_weight, "action_std": std,
               "policy_windows_trained_on": len(windows), "after_updates": {}}
     t0, u = time.time(), done_before
     for target in sorted(args.updates):
@@ -123,7 +130,8 @@ def main() -> None:
             u += 1
         m = measure()
         if u > done_before:
-            m.update(train_acc_policy=stats["acc_policy"], train_acc_mismatch=stats["acc_mismatch"], train_acc_real=stats["acc_real"])
+            m.update(train_acc_policy=stats["acc_policy"], train_acc_mismatch=stats["acc_mismatch"], train_acc_real=stats["acc_real"],
+                     train_acc_slow=stats["acc_slow"])
         result["after_updates"][str(u)] = m
         print(f"after {u} updates ({time.time() - t0:.0f} s):", json.dumps(m), flush=True)
     if args.out:

@@ -111,6 +111,7 @@ class HumanoidEnv(VecEnv):
         self.joint_dof_count = wp.array([len(b.dofs) for b in joints], dtype=wp.int32, device=dev)
         self.key_body_index = wp.array([names.index(b) for b in self.cfg.key_bodies], dtype=wp.int32, device=dev)
         self.num_obs = obs_kernels.observation_size([len(b.dofs) for b in joints], self.num_actions, len(self.cfg.key_bodies))
+        self.obs_velocity_columns = obs_kernels.velocity_columns([len(b.dofs) for b in joints], self.num_actions)
         heights = np.full(len(names), -np.inf, dtype=np.float32)
         for b, h in self.cfg.min_body_height.items():
             heights[names.index(b)] = h

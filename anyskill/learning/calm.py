@@ -10,7 +10,8 @@ and E (alignment + uniformity; D sees E's latents through a stop-gradient), with
 regularisers on D (squared weights of its logit layer, weight decay on all its weights), on minibatches of
 policy windows and fresh motion windows. E, D and their optimiser are saved in the rsl-rl
 checkpoint. ``policy_warmup_updates`` > 0 holds the policy for a run's first updates, while a fresh
-critic and D catch up with a policy that starts trained (``train-llc --init-from``).
+critic and D catch up with a policy that starts trained (``train-llc --init-from``). ``slow_clip_weight`` > 0
+adds a fourth class to D's loss: the clips played slower (0 to ``slow_clip_max_rate`` times their speed), as fakes.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ class CALM(PPO):
                  discriminator_logit_reg: float = 0.01, discriminator_weight_decay: float = 1e-4,
                  alignment_weight: float = 0.1, uniformity_weight: float = 0.05, discriminator_batch_size: int = 4096,
                  discriminator_updates: int = 8, policy_window_buffer: int = 65536, style_reward_scale: float = 1.0,
-                 policy_warmup_updates: int = 0, **ppo_kwargs):
+                 policy_warmup_updates: int = 0, slow_clip_weight: float = 0.0, slow_clip_max_rate: float = 0.5,
+                 **ppo_kwargs):
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.calm_cfg = dict(latent_dim=latent_dim, encoder_window=encoder_window, encoder_hidden_dims=tuple(encoder_hidden_dims),
                              discriminator_hidden_dims=tuple(discriminator_hidden_dims))
@@ -60,6 +62,11 @@ class CALM(PPO):
         if policy_warmup_updates < 0:
             raise ValueError(f"policy_warmup_updates must be >= 0, got {policy_warmup_updates}")
         self.policy_warmup_updates = policy_warmup_updates  # updates of this process that hold the policy (see update)
+        if slow_clip_weight < 0 or not 0 <= slow_clip_max_rate < 1:
+            raise ValueError(f"slow_clip_weight must be >= 0 and slow_clip_max_rate in [0, 1), got {slow_clip_weight}, "
+                             f"{slow_clip_max_rate}")
+        self.slow_clip_weight = slow_clip_weight  # > 0: the clips played slower are a further fake class of D
+        self.slow_clip_max_rate = slow_clip_max_rate
         self.progress = None  # an optional tqdm bar, advanced once per update
         self.updates_done = 0  # updates finished in this process (what an interrupted run saves)
         self.deadline: float | None = None  # wall-clock time after which update() stops the run
@@ -155,9 +162,10 @@ class CALM(PPO):
         clips = m.sample_clips(n)
         starts = m.sample_starts(clips, we)
         enc_windows = m.windows(clips, starts, we)
-        disc_windows = m.windows(clips, starts + max(we - k, 0), k)
+        disc_starts = starts + max(we - k, 0)
+        disc_windows = m.windows(clips, disc_starts, k)
         other = m.windows(clips, m.sample_starts(clips, we), we)  # a second window of the same clip
-        return enc_windows, other, disc_windows, clips
+        return enc_windows, other, disc_windows, clips, disc_starts
 
     @torch.no_grad()
     def _policy_latent_now(self, idx: torch.Tensor) -> torch.Tensor:
@@ -178,7 +186,7 @@ class CALM(PPO):
         for _ in range(self.discriminator_updates):
             n = min(self.discriminator_batch_size, valid.numel())
             idx = valid[torch.randint(valid.numel(), (n,), device=self.device)]
-            enc_a, enc_b, real, clips = self._real_batch(n)
+            enc_a, enc_b, real, clips, disc_starts = self._real_batch(n)
             z_a, z_b = self.encoder(enc_a), self.encoder(enc_b)
             z_real = z_a.detach()
             mismatch_z = torch.roll(z_real, 1, 0)
@@ -190,6 +198,9 @@ class CALM(PPO):
             logit_policy = self.discriminator(self._policy_windows[idx], self._policy_latent_now(idx))
             logit_mismatch = self.discriminator.logit(real_x.detach()[~same], mismatch_z[~same])
             disc_loss, acc = L.ternary_discriminator_loss(logit_real, logit_policy, logit_mismatch)
+            slow_loss, slow_stats = self._slow_clip_term(real, z_real, clips, disc_starts)
+            disc_loss = disc_loss + self.slow_clip_weight * slow_loss
+            acc.update(slow_stats)
             gp = L.gradient_penalty(logit_real, real_x)
             align = L.alignment_loss(z_a, z_b)
             uniform = L.uniformity_loss(z_a)
@@ -205,6 +216,28 @@ class CALM(PPO):
             for key, value in stats.items():  # summed on the device: one host sync per update, not per value
                 totals[key] = totals.get(key, 0.0) + value.detach() / self.discriminator_updates
         return {key: float(value) for key, value in zip(totals, torch.stack(list(totals.values())).tolist())}
+
+    def _slow_clip_term(self, real, z_real, clips, starts) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """D's loss on slowed clips as fakes, and its accuracy and style reward on them (logged at any weight).
+
+        A slowed clip is a real window played at a rate drawn from [0, ``slow_clip_max_rate``] of its speed (0:
+        a still pose), paired with its clip's latent. D trained on the three classes alone pays a still pose most
+        of what it pays the clip (README, "What D pays for"), and the LLC plays its clips at about a quarter of
+        their speed. Only the faster half of the batch's windows gives slowed clips: a clip that barely moves
+        is not a fake of itself."""
+        m = self.motion
+        vel = torch.cat([real[..., cols] for cols in m.velocity_columns], -1)
+        std = torch.cat([m.std[cols] for cols in m.velocity_columns])
+        moving = (vel / std).pow(2).mean((1, 2))
+        moving = moving >= moving.median()
+        rates = torch.rand(int(moving.sum()), device=self.device) * self.slow_clip_max_rate
+        slow = m.slowed_windows(clips[moving], starts[moving], real.shape[1], rates)
+        with torch.set_grad_enabled(self.slow_clip_weight > 0 and torch.is_grad_enabled()):
+            logit = self.discriminator(slow, z_real[moving])
+        loss = L.fake_loss(logit) if self.slow_clip_weight > 0 else logit.detach().sum() * 0.0
+        with torch.no_grad():
+            stats = {"acc_slow": (logit < 0).float().mean(), "style_slow": L.style_reward(logit).mean()}
+        return loss, stats
 
     def update(self) -> dict[str, float]:
         if self._deadline_passed():

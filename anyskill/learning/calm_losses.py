@@ -3,6 +3,7 @@
 - ternary discriminator loss: real clip windows with their own latent are real (1); policy
   windows with the latent the policy was given, and real windows with the latent of a
   *different* clip, are fake (0);
+- optionally a fourth, fake class: the clips played slower (``CALM.slow_clip_weight``);
 - gradient penalty on the real inputs only, and AMP's weight penalties on D (logit layer, all layers);
 - encoder alignment (two windows of one clip map close) and uniformity (latents spread over
   the sphere), as in Wang & Isola (2020);
@@ -15,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["ternary_discriminator_loss", "gradient_penalty", "discriminator_weight_penalties", "alignment_loss",
+__all__ = ["ternary_discriminator_loss", "fake_loss", "gradient_penalty", "discriminator_weight_penalties", "alignment_loss",
            "uniformity_loss", "style_reward"]
 
 
@@ -34,6 +35,13 @@ def ternary_discriminator_loss(logit_real: Tensor, logit_policy: Tensor, logit_m
             "acc_mismatch": (logit_mismatch < 0).float().mean() if logit_mismatch.numel() else torch.ones_like(real),
         }
     return loss, acc
+
+
+def fake_loss(logit: Tensor) -> Tensor:
+    """BCE with every sample labelled fake (0); zero for an empty batch."""
+    if not logit.numel():
+        return logit.sum() * 0.0
+    return F.binary_cross_entropy_with_logits(logit, torch.zeros_like(logit))
 
 
 def gradient_penalty(logit_real: Tensor, real_inputs: Tensor) -> Tensor:

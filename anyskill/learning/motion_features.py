@@ -35,6 +35,7 @@ class MotionFeatures:
         self.device = device
         self.features = out
         self.num_features = env.num_obs
+        self.velocity_columns = env.obs_velocity_columns
         self.clip_start = table["clip_start"].to(device).long()
         self.clip_num_frames = table["clip_num_frames"].to(device).long()
         self.clip_weights = motion_lib.weights.to(device)
@@ -65,6 +66,23 @@ class MotionFeatures:
         first; frames before the clip's start repeat its first) and how many of them are real (n,)."""
         end = torch.ceil(times * self.clip_fps[clip_ids] - 1e-4).long()  # the first frame at or after the time
         return self.windows(clip_ids, end - length, length), end.clamp(0, length)
+
+    def slowed_windows(self, clip_ids: Tensor, starts: Tensor, length: int, rates: Tensor) -> Tensor:
+        """(n, length, num_features) each clip played from ``starts`` at ``rates`` (n,) times its speed: frame k at
+        clip frame starts + rate * k, features interpolated linearly between neighbouring frames (rotation columns
+        too: neighbours are 1/30 s apart), velocities scaled by the rate. Rate 0 holds the first frame with zero
+        velocities (a still pose); rate 1 is ``windows``. D's slowed-clip fakes (``CALM.slow_clip_weight``)."""
+        pos = starts[:, None].float() + rates[:, None].float() * torch.arange(length, device=self.device)
+        last = self.clip_num_frames[clip_ids][:, None] - 1
+        pos = pos.clamp(min=0).minimum(last.float())
+        lo = pos.floor().long()
+        hi = (lo + 1).minimum(last)
+        w = (pos - lo)[..., None]
+        base = self.clip_start[clip_ids][:, None]
+        out = (1 - w) * self.features[base + lo] + w * self.features[base + hi]
+        for cols in self.velocity_columns:
+            out[..., cols] *= rates[:, None, None]
+        return out
 
     def sample_windows(self, n: int, length: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """(windows (n, length, F), clip_ids (n,), starts (n,)) drawn by clip weight, uniform in time."""

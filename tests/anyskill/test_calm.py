@@ -189,6 +189,57 @@ def _tiny_llc_config(*, num_envs: int, hidden: int, window_buffer: int):
     return env_cfg, latent_cfg, train_cfg
 
 
+class TestSlowedClips:
+    def test_the_velocity_columns_hold_the_clips_velocities(self, motion_lib):
+        """Joint rates are the clips' DOF velocities; the root's two 3-vectors keep their norms (heading frame)."""
+        from anyskill.learning.motion_features import MotionFeatures
+
+        feats = MotionFeatures(motion_lib, HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu")), motion_lib=motion_lib))
+        root, joints = feats.velocity_columns
+        frames = motion_lib.all_frames()
+        assert (root.stop - root.start, joints.stop - joints.start) == (6, frames.dof_vel.shape[1])
+        torch.testing.assert_close(feats.features[:, joints], frames.dof_vel.float(), atol=1e-5, rtol=1e-5)
+        for cols, vel in ((slice(root.start, root.start + 3), frames.root_lin_vel), (slice(root.start + 3, root.stop), frames.root_ang_vel)):
+            torch.testing.assert_close(feats.features[:, cols].norm(dim=-1), vel.float().norm(dim=-1), atol=1e-4, rtol=1e-4)
+
+    def test_a_slowed_clip_is_the_clip_at_rate_one_a_still_pose_at_zero_and_interpolated_between(self, motion_lib):
+        from anyskill.learning.motion_features import MotionFeatures
+
+        feats = MotionFeatures(motion_lib, HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu")), motion_lib=motion_lib))
+        clips, starts = torch.tensor([0, 1, 2]), torch.tensor([3, 10, 20])
+        torch.testing.assert_close(feats.slowed_windows(clips, starts, 10, torch.ones(3)), feats.windows(clips, starts, 10))
+        moving = torch.ones(feats.num_features, dtype=torch.bool)
+        for cols in feats.velocity_columns:
+            moving[cols] = False
+        still = feats.slowed_windows(clips, starts, 10, torch.zeros(3))
+        assert (still[..., ~moving] == 0).all()
+        torch.testing.assert_close(still[..., moving], feats.windows(clips, starts, 1)[..., moving].expand(-1, 10, -1))
+        half = feats.slowed_windows(clips, starts, 10, torch.full((3,), 0.5))
+        clip = feats.windows(clips, starts, 5)
+        torch.testing.assert_close(half[:, 0::2, moving], clip[..., moving])
+        torch.testing.assert_close(half[:, 1::2, moving][:, :4], 0.5 * (clip[:, :-1] + clip[:, 1:])[..., moving])
+        torch.testing.assert_close(half[:, 0::2, ~moving], 0.5 * clip[..., ~moving])
+
+    def test_d_learns_slowed_clips_are_fake_only_when_they_weigh(self, motion_lib):
+        from anyskill.learning import AtomicRunner
+
+        def train(weight: float) -> dict:
+            torch.manual_seed(0)
+            env_cfg, latent_cfg, train_cfg = _tiny_llc_config(num_envs=2, hidden=16, window_buffer=8)
+            train_cfg["algorithm"].update(discriminator_hidden_dims=[64], discriminator_batch_size=64,
+                                          discriminator_learning_rate=1e-3, discriminator_updates=40, slow_clip_weight=weight)
+            runner = AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None,
+                                  device="cpu")
+            runner.alg.calm_update()
+            return runner.alg.calm_update()
+
+        off, on = train(0.0), train(1.0)
+        # off: logged, not learned: D is never told slowed clips are fake, and pays them as it pays the clips
+        assert off["acc_slow"] < 0.5 and on["acc_slow"] > 0.9
+        assert on["style_slow"] < 0.5 * off["style_slow"]
+        assert on["acc_real"] > 0.8  # and the clips themselves still pass as real
+
+
 def test_the_shipped_llc_records_the_clips_it_learned_and_an_older_export_reads_as_unlifted(tmp_path):
     """An LLC is evaluated and driven on its own data: the shipped one learned the clips lifted onto their soles;
     an export written before MotionLib lifted them (no ``ground_clearance`` key) loads as unlifted."""
