@@ -11,7 +11,8 @@ regularisers on D (squared weights of its logit layer, weight decay on all its w
 policy windows and fresh motion windows. E, D and their optimiser are saved in the rsl-rl
 checkpoint. ``policy_warmup_updates`` > 0 holds the policy for a run's first updates, while a fresh
 critic and D catch up with a policy that starts trained (``train-llc --init-from``). ``slow_clip_weight`` > 0
-adds a fourth class to D's loss: the clips played slower (0 to ``slow_clip_max_rate`` times their speed), as fakes.
+adds a fourth class to D's loss: the clips played slower (0 to ``slow_clip_max_rate`` times their speed), as fakes;
+``policy_replay_size`` > 0 keeps a replay of earlier rollouts' policy windows, half of D's policy minibatch.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ from .networks import ConditionalDiscriminator, FeatureNormalizer, MotionEncoder
 
 __all__ = ["CALM", "TimeBudgetReached"]
 
+SLOW_CLIPS_LOGGED = 256  # slowed clips D is measured on per minibatch when they are not trained on
+REPLAY_ROLLOUTS = 8  # a replay of policy windows spans about this many rollouts (CALM.policy_replay_size)
+
 
 class TimeBudgetReached(Exception):
     """Raised at the start of an update once ``CALM.deadline`` (time.time()) has passed."""
@@ -45,7 +49,7 @@ class CALM(PPO):
                  alignment_weight: float = 0.1, uniformity_weight: float = 0.05, discriminator_batch_size: int = 4096,
                  discriminator_updates: int = 8, policy_window_buffer: int = 65536, style_reward_scale: float = 1.0,
                  policy_warmup_updates: int = 0, slow_clip_weight: float = 0.0, slow_clip_max_rate: float = 0.5,
-                 **ppo_kwargs):
+                 policy_replay_size: int = 0, **ppo_kwargs):
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.calm_cfg = dict(latent_dim=latent_dim, encoder_window=encoder_window, encoder_hidden_dims=tuple(encoder_hidden_dims),
                              discriminator_hidden_dims=tuple(discriminator_hidden_dims))
@@ -67,6 +71,9 @@ class CALM(PPO):
                              f"{slow_clip_max_rate}")
         self.slow_clip_weight = slow_clip_weight  # > 0: the clips played slower are a further fake class of D
         self.slow_clip_max_rate = slow_clip_max_rate
+        if policy_replay_size < 0:
+            raise ValueError(f"policy_replay_size must be >= 0, got {policy_replay_size}")
+        self.policy_replay_size = policy_replay_size  # > 0: half of D's policy windows come from earlier rollouts
         self.progress = None  # an optional tqdm bar, advanced once per update
         self.updates_done = 0  # updates finished in this process (what an interrupted run saves)
         self.deadline: float | None = None  # wall-clock time after which update() stops the run
@@ -104,6 +111,11 @@ class CALM(PPO):
         self._policy_sources = torch.full((steps * self._keep_per_step, 2), -1, dtype=torch.long, device=self.device)
         self._policy_valid = torch.zeros(steps * self._keep_per_step, dtype=torch.bool, device=self.device)
         self._buffer_step = 0
+        r = self.policy_replay_size
+        self._replay_windows = torch.zeros(r, self.disc_window, self.motion.num_features, device=self.device)
+        self._replay_latents = torch.zeros(r, c["latent_dim"], device=self.device)
+        self._replay_sources = torch.full((r, 2), -1, dtype=torch.long, device=self.device)
+        self._replay_count = self._replay_next = 0
         latent_env.reward_fn = self.style_reward
         latent_env.latent_sampler = self.sample_latents
         latent_env.reference_rows = self.motion.rows_before
@@ -168,14 +180,45 @@ class CALM(PPO):
         return enc_windows, other, disc_windows, clips, disc_starts
 
     @torch.no_grad()
+    def _latent_now(self, sources: torch.Tensor, stored: torch.Tensor) -> torch.Tensor:
+        """Policy windows' latents as the current E encodes their motion windows ``sources`` (n, 2) (CALM
+        re-encodes them: the latent a world was given came from an E up to a few updates older, a difference
+        between policy and real pairs that D could learn instead of the motion); ``stored`` where there is no source."""
+        known = sources[:, 0] >= 0
+        windows = self.motion.windows(sources[:, 0].clamp_min(0), sources[:, 1].clamp_min(0), self.encoder.window)
+        return torch.where(known[:, None], self.encoder(windows), stored)
+
     def _policy_latent_now(self, idx: torch.Tensor) -> torch.Tensor:
-        """The policy windows' latents as the current E encodes their motion windows (CALM re-encodes them:
-        the latent a world was given came from an E up to a few updates older, a difference between policy
-        and real pairs that D could learn instead of the motion); the stored latent where there is no source."""
-        source = self._policy_sources[idx]
-        known = source[:, 0] >= 0
-        windows = self.motion.windows(source[:, 0].clamp_min(0), source[:, 1].clamp_min(0), self.encoder.window)
-        return torch.where(known[:, None], self.encoder(windows), self._policy_latents[idx])
+        """``_latent_now`` of this rollout's kept windows ``idx``."""
+        return self._latent_now(self._policy_sources[idx], self._policy_latents[idx])
+
+    def _policy_batch(self, valid: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(windows, latents) of ``n`` policy windows for D: drawn from this rollout's ``valid`` ones, half of them
+        from the replay of earlier rollouts once it holds any (AMP's and CALM's replay buffer: D keeps seeing
+        what the policy did a few updates ago, and the policy cannot win reward by moving back to it)."""
+        n_old = n // 2 if self._replay_count else 0
+        idx = valid[torch.randint(valid.numel(), (n - n_old,), device=self.device)]
+        windows, latents = self._policy_windows[idx], self._policy_latent_now(idx)
+        if n_old:
+            old = torch.randint(self._replay_count, (n_old,), device=self.device)
+            windows = torch.cat((windows, self._replay_windows[old]))
+            latents = torch.cat((latents, self._latent_now(self._replay_sources[old], self._replay_latents[old])))
+        return windows, latents
+
+    def _store_replay(self, valid: torch.Tensor) -> None:
+        """Copy a random sample of this rollout's valid windows into the replay ring (it spans about
+        ``REPLAY_ROLLOUTS`` rollouts)."""
+        r = self.policy_replay_size
+        if not r or not valid.numel():
+            return
+        k = min(valid.numel(), max(1, r // REPLAY_ROLLOUTS))
+        pick = valid[torch.randperm(valid.numel(), device=self.device)[:k]]
+        rows = (self._replay_next + torch.arange(k, device=self.device)) % r
+        self._replay_windows[rows] = self._policy_windows[pick]
+        self._replay_latents[rows] = self._policy_latents[pick]
+        self._replay_sources[rows] = self._policy_sources[pick]
+        self._replay_next = (self._replay_next + k) % r
+        self._replay_count = min(r, self._replay_count + k)
 
     def calm_update(self) -> dict[str, float]:
         """Train D and E for ``discriminator_updates`` minibatches; returns mean losses and accuracies."""
@@ -185,7 +228,7 @@ class CALM(PPO):
         totals: dict[str, torch.Tensor] = {}
         for _ in range(self.discriminator_updates):
             n = min(self.discriminator_batch_size, valid.numel())
-            idx = valid[torch.randint(valid.numel(), (n,), device=self.device)]
+            policy_windows, policy_latents = self._policy_batch(valid, n)
             enc_a, enc_b, real, clips, disc_starts = self._real_batch(n)
             z_a, z_b = self.encoder(enc_a), self.encoder(enc_b)
             z_real = z_a.detach()
@@ -195,7 +238,7 @@ class CALM(PPO):
             # 1/std^2, on average 120x, and most on the features that vary least
             real_x = self.discriminator.normalize(real).requires_grad_(True)
             logit_real = self.discriminator.logit(real_x, z_real)
-            logit_policy = self.discriminator(self._policy_windows[idx], self._policy_latent_now(idx))
+            logit_policy = self.discriminator(policy_windows, policy_latents)
             logit_mismatch = self.discriminator.logit(real_x.detach()[~same], mismatch_z[~same])
             disc_loss, acc = L.ternary_discriminator_loss(logit_real, logit_policy, logit_mismatch)
             slow_loss, slow_stats = self._slow_clip_term(real, z_real, clips, disc_starts)
@@ -215,6 +258,7 @@ class CALM(PPO):
             stats = {"disc": disc_loss, "grad_penalty": gp, "disc_logit_weights": logit_reg, "align": align, "uniform": uniform, **acc}
             for key, value in stats.items():  # summed on the device: one host sync per update, not per value
                 totals[key] = totals.get(key, 0.0) + value.detach() / self.discriminator_updates
+        self._store_replay(valid)
         return {key: float(value) for key, value in zip(totals, torch.stack(list(totals.values())).tolist())}
 
     def _slow_clip_term(self, real, z_real, clips, starts) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -228,9 +272,12 @@ class CALM(PPO):
         m = self.motion
         vel = torch.cat([real[..., cols] for cols in m.velocity_columns], -1)
         std = torch.cat([m.std[cols] for cols in m.velocity_columns])
-        moving = (vel / std).pow(2).mean((1, 2))
-        moving = moving >= moving.median()
-        rates = torch.rand(int(moving.sum()), device=self.device) * self.slow_clip_max_rate
+        speed = (vel / std).pow(2).mean((1, 2))
+        half = max(1, speed.numel() // 2)
+        moving = speed.argsort(descending=True)[:half]  # the faster half
+        if self.slow_clip_weight == 0:  # logged only: a random sample of it, to cost little
+            moving = moving[torch.randperm(half, device=self.device)[:SLOW_CLIPS_LOGGED]]
+        rates = torch.rand(moving.numel(), device=self.device) * self.slow_clip_max_rate
         slow = m.slowed_windows(clips[moving], starts[moving], real.shape[1], rates)
         with torch.set_grad_enabled(self.slow_clip_weight > 0 and torch.is_grad_enabled()):
             logit = self.discriminator(slow, z_real[moving])

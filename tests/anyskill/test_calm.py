@@ -370,6 +370,37 @@ class TestTinyTraining:
             torch.testing.assert_close(now, enc(alg._policy_sources[idx]))
             assert not torch.allclose(now, stored, atol=1e-3)
 
+    def test_the_replay_gives_d_half_its_policy_windows_from_earlier_rollouts(self, motion_lib):
+        from anyskill.learning import AtomicRunner
+
+        env_cfg, latent_cfg, train_cfg = _tiny_llc_config(num_envs=3, hidden=16, window_buffer=12)
+        train_cfg["algorithm"]["policy_replay_size"] = 16  # 2 windows a rollout (it spans 8)
+        runner = AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None,
+                              device="cpu")
+        env, alg = runner.env, runner.alg
+        valid = torch.arange(alg._policy_windows.shape[0])
+        with torch.no_grad():
+            assert alg._policy_batch(valid, 8)[0].shape[0] == 8 and alg._replay_count == 0  # nothing replayed yet
+            obs = env.get_observations()
+            for _ in range(4):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+        alg.calm_update()
+        assert alg._replay_count == 2
+        first = alg._policy_windows.clone()
+        stored = alg._replay_windows[:2]
+        assert all((first == w).all((1, 2)).any() for w in stored)  # copies of this rollout's windows
+        alg._policy_windows.fill_(1e3)  # the next rollout, told apart by its value
+        with torch.no_grad():
+            windows, latents = alg._policy_batch(valid, 8)
+        assert (windows[:4] == 1e3).all() and not (windows[4:] == 1e3).any()
+        assert all((stored == w).all((1, 2)).any() for w in windows[4:])
+        torch.testing.assert_close(latents.norm(dim=-1), torch.ones(8))
+        for _ in range(9):
+            alg._store_replay(valid)
+        assert alg._replay_count == 16 and alg._replay_next == (2 + 9 * 2) % 16
+
     def test_a_new_run_starts_from_an_exported_llc(self, motion_lib, tmp_path):
         from anyskill.learning import AtomicRunner, train_llc
         from anyskill.learning.frozen_llc import FrozenLLC, export_llc, warm_start_from_export
