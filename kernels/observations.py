@@ -39,15 +39,19 @@ __all__ = [
 ]
 
 
+def _joint_rotation_size(joint_dof_counts: list[int]) -> int:
+    """Columns of the joint rotations: 6 per 3-DOF joint, 1 per hinge."""
+    return sum(6 if n == 3 else 1 for n in joint_dof_counts)
+
+
 def observation_size(joint_dof_counts: list[int], num_dofs: int, num_key_bodies: int) -> int:
     """Length of one observation row for joints with the given DOF counts (1 or 3 each)."""
-    joint_obs = sum(6 if n == 3 else 1 for n in joint_dof_counts)
-    return 1 + 6 + 3 + 3 + joint_obs + num_dofs + 3 * num_key_bodies
+    return 1 + 6 + 3 + 3 + _joint_rotation_size(joint_dof_counts) + num_dofs + 3 * num_key_bodies
 
 
 def velocity_columns(joint_dof_counts: list[int], num_dofs: int) -> tuple[slice, slice]:
     """The row's velocity columns: (root linear + angular velocity, joint velocities)."""
-    joint_obs = sum(6 if n == 3 else 1 for n in joint_dof_counts)
+    joint_obs = _joint_rotation_size(joint_dof_counts)
     return slice(7, 13), slice(13 + joint_obs, 13 + joint_obs + num_dofs)
 
 

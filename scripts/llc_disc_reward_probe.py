@@ -92,9 +92,10 @@ def main() -> None:
 
     clips = feats.sample_clips(4000, torch.Generator().manual_seed(3))
     starts = feats.sample_starts(clips, enc.window, torch.Generator().manual_seed(4))
-    real = feats.windows(clips, starts + enc.window - WINDOW, WINDOW)
-    still = feats.slowed_windows(clips, starts + enc.window - WINDOW, WINDOW, torch.zeros(len(clips)))
-    quarter = feats.slowed_windows(clips, starts + enc.window - WINDOW, WINDOW, torch.full((len(clips),), 0.25))
+    disc_starts = starts + enc.window - WINDOW  # D's window: the end of the encoder's, as CALM._real_batch takes it
+    real = feats.windows(clips, disc_starts, WINDOW)
+    still = feats.slowed_windows(clips, disc_starts, WINDOW, torch.zeros(len(clips)))
+    quarter = feats.slowed_windows(clips, disc_starts, WINDOW, torch.full((len(clips),), 0.25))
     other = clips != torch.roll(clips, 1, 0)
 
     def reward(w, z):

@@ -26,9 +26,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout, installed or not
 
-GROUPS = {"root_height_rotation": (0, 7), "root_velocity": (7, 13), "joint_rotation": (13, 65), "joint_velocity": (65, 93),
-          "key_bodies": (93, 105)}
 WINDOW = 10
+
+
+def feature_groups(feats) -> dict[str, tuple[int, int]]:
+    """Column ranges of the observation row's groups (``kernels.observations``), from the features' velocity columns."""
+    root_vel, joint_vel = feats.velocity_columns
+    return {"root_height_rotation": (0, root_vel.start), "root_velocity": (root_vel.start, root_vel.stop),
+            "joint_rotation": (root_vel.stop, joint_vel.start), "joint_velocity": (joint_vel.start, joint_vel.stop),
+            "key_bodies": (joint_vel.stop, feats.num_features)}
 
 
 def window_power(windows: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
@@ -96,6 +102,7 @@ def main() -> None:
     lib = MotionLib(device=args.device, **options)
     runner = frozen_llc_runner(args.llc, env_cfg, latent_cfg, lib)
     feats, enc = runner.alg.motion, runner.alg.encoder
+    groups = feature_groups(feats)
     with torch.inference_mode():
         windows, clips, starts = feats.sample_windows(args.num_envs, enc.window, torch.Generator(device=feats.device).manual_seed(0))
         z = enc(windows)
@@ -112,7 +119,7 @@ def main() -> None:
         mine = policy_windows(f.cpu(), done.cpu())
         p = window_power(mine, std)
         rows = {}
-        for g, (lo, hi) in GROUPS.items():
+        for g, (lo, hi) in groups.items():
             ratio = p[:, lo:hi].mean(1) / p_real[:, lo:hi].mean(1)
             rows[g] = [round(float(r), 3) for r in ratio]
             print(f"std {a:<5} {g:20s}", " ".join(f"{r:7.2f}" for r in rows[g]))
@@ -120,7 +127,7 @@ def main() -> None:
         if args.probe:
             d2 = lambda w: (w[:, 2:] - 2 * w[:, 1:-1] + w[:, :-2]) / std  # noqa: E731
             sample = real[torch.randperm(len(real), generator=torch.Generator().manual_seed(2))[: len(mine)]]
-            probe = {g: probe_accuracy(d2(sample)[..., lo:hi], d2(mine)[..., lo:hi]) for g, (lo, hi) in GROUPS.items()}
+            probe = {g: probe_accuracy(d2(sample)[..., lo:hi], d2(mine)[..., lo:hi]) for g, (lo, hi) in groups.items()}
             result.setdefault("probe_second_differences", {})[str(a)] = probe
             print(f"std {a:<5} probe (held-out accuracy real / policy):",
                   ", ".join(f"{g} {v['acc_real']:.2f} / {v['acc_policy']:.2f}" for g, v in probe.items()))

@@ -106,12 +106,13 @@ class HumanoidEnv(VecEnv):
                 raise ValueError(f"EnvConfig names body {b!r}, not one of the humanoid's {names}")
         self.idx = self.sim.index_arrays()
         joints = [b for b in spec.bodies if b.dofs]
-        starts = np.cumsum([0] + [len(b.dofs) for b in joints])[:-1]
+        dof_counts = [len(b.dofs) for b in joints]
+        starts = np.cumsum([0] + dof_counts)[:-1]
         self.joint_dof_start = wp.array(starts.astype(np.int32), dtype=wp.int32, device=dev)
-        self.joint_dof_count = wp.array([len(b.dofs) for b in joints], dtype=wp.int32, device=dev)
+        self.joint_dof_count = wp.array(dof_counts, dtype=wp.int32, device=dev)
         self.key_body_index = wp.array([names.index(b) for b in self.cfg.key_bodies], dtype=wp.int32, device=dev)
-        self.num_obs = obs_kernels.observation_size([len(b.dofs) for b in joints], self.num_actions, len(self.cfg.key_bodies))
-        self.obs_velocity_columns = obs_kernels.velocity_columns([len(b.dofs) for b in joints], self.num_actions)
+        self.num_obs = obs_kernels.observation_size(dof_counts, self.num_actions, len(self.cfg.key_bodies))
+        self.obs_velocity_columns = obs_kernels.velocity_columns(dof_counts, self.num_actions)
         heights = np.full(len(names), -np.inf, dtype=np.float32)
         for b, h in self.cfg.min_body_height.items():
             heights[names.index(b)] = h
