@@ -23,11 +23,8 @@ __all__ = ["ternary_discriminator_loss", "fake_loss", "gradient_penalty", "discr
 def ternary_discriminator_loss(logit_real: Tensor, logit_policy: Tensor, logit_mismatch: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
     """BCE with real -> 1, policy and mismatched -> 0; the two fake terms weigh half each. Returns (loss, accuracies)."""
     real = F.binary_cross_entropy_with_logits(logit_real, torch.ones_like(logit_real))
-    policy = F.binary_cross_entropy_with_logits(logit_policy, torch.zeros_like(logit_policy))
     # no mismatched pairs (every rolled pair from one clip: a one-clip library) -> no term, not a NaN
-    mismatch = (F.binary_cross_entropy_with_logits(logit_mismatch, torch.zeros_like(logit_mismatch))
-                if logit_mismatch.numel() else logit_real.sum() * 0.0)
-    loss = real + 0.5 * (policy + mismatch)
+    loss = real + 0.5 * (fake_loss(logit_policy) + fake_loss(logit_mismatch))
     with torch.no_grad():
         acc = {
             "acc_real": (logit_real > 0).float().mean(),
