@@ -344,7 +344,7 @@ def _non_negative(text: str) -> float:
 
 def _add_llc_action_std_arg(p) -> None:
     p.add_argument("--llc-action-std", type=_non_negative, default=None,
-                   help="noise on the LLC's mean actions [rad], as its training sampled them (0.055; default 0: the mean)")
+                   help="noise on the LLC's mean actions [rad], as its training sampled them (0.055, or 0.02 for the shipped LLC's last fine-tune; default 0: the mean)")
 
 
 def _cmd_text_baselines(args) -> None:
@@ -825,7 +825,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episode-seconds", type=float, default=10.0)
     p.add_argument("--fidelity-seconds", type=float, default=4.0)
     p.add_argument("--action-std", type=_non_negative, default=0.0,
-                   help="Gaussian noise on the mean actions (0: deterministic, as train-text drives the LLC; training: 0.055)")
+                   help="Gaussian noise on the mean actions (0: deterministic, as train-text drives the LLC; training: 0.055, the shipped LLC's last fine-tune 0.02)")
     p.add_argument("--out", default=None, help="output folder (default: <run>/eval)")
     p.set_defaults(func=_cmd_eval_llc)
 

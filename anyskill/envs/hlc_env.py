@@ -66,8 +66,9 @@ class HLCConfig:
     # too flat to pull z back
     manifold_temperature: float = 0.0
     # > 0: Gaussian noise of this std [rad] on the LLC's mean actions (PD targets), as the LLC's training
-    # sampled them (exp(-2.9) = 0.055). Driven by its mean actions the shipped LLC barely moves; sampled, it
-    # moves about three times as much (eval-llc --action-std, README). 0: the mean actions
+    # sampled them (exp(-2.9) = 0.055; the shipped LLC's last fine-tune 0.02). Driven by its mean actions the
+    # session-21 LLC barely moved; sampled, it moved about three times as much (eval-llc --action-std, README).
+    # 0: the mean actions
     llc_action_std: float = 0.0
     seed: int = 0
 

@@ -19,7 +19,8 @@
   speed), and over the fall-rate episodes, the speed in their last 2 s (``late_speed``) beside the clips'
   mean (``clip_speed``). An LLC that stands still never falls: these catch it;
 - ``action_std``: the rollouts use the policy's mean actions unless told to add noise (training samples
-  actions with a fixed std, exp(-2.9) = 0.055 rad: ``--action-std 0.055`` measures the LLC as D saw it);
+  actions with a fixed std, exp(-2.9) = 0.055 rad by default, 0.02 in the shipped LLC's last fine-tune:
+  ``--action-std`` with that std measures the LLC as D saw it);
 - **pictures**: a stick-figure GIF grid of up to 8 clips (reference grey, policy black) and a
   PNG of the training curves from the run's TensorBoard logs.
 """
