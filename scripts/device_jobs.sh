@@ -25,8 +25,10 @@
 #   bash scripts/device_jobs.sh slim                     the newest $RUN checkpoint slimmed (slim-llc) in 15 MB parts and
 #                                                        the run's config.json -> $OUT (what llc-carried resumes)
 #   bash scripts/device_jobs.sh bench-llc [ARGS]         bench-llc (default 4096 and 16,384 worlds) -> $OUT/bench_llc.json
-#   bash scripts/device_jobs.sh bench MINUTES            bench-render, then bench-text with ViT-B/32 (random weights)
+#   bash scripts/device_jobs.sh bench MINUTES [ARGS]     bench-render, then bench-text with ViT-B/32 (random weights)
 #                                                        in the loop, without and with the projection -> $OUT
+#                                                        (ARGS go to bench-text: --num-envs N)
+#   bash scripts/device_jobs.sh bench-text MINUTES [ARGS]  that bench-text alone
 # Logs are trimmed (Warp module lines dropped) and copied to $OUT; results are tarred to stay within 8 files.
 set -u
 source /tmp/anyskill-env.sh
@@ -111,7 +113,11 @@ bench)
   minutes=$1; shift
   python -m anyskill.cli bench-render --compile-clip --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5
   python -m anyskill.cli bench-text --scorer clip-untrained --compile-scorer --compare-projection --max-minutes "$minutes" \
-    --out "$OUT/bench_text_clip_untrained.json" 2>&1 | quiet | tail -5 ;;
+    --out "$OUT/bench_text_clip_untrained.json" "$@" 2>&1 | quiet | tail -5 ;;
+bench-text)  # bench-text alone (no bench-render), e.g. at more worlds: bench-text 2 --num-envs 4096
+  minutes=$1; shift
+  python -m anyskill.cli bench-text --scorer clip-untrained --compile-scorer --compare-projection --max-minutes "$minutes" \
+    --out "$OUT/bench_text_clip_untrained.json" "$@" 2>&1 | quiet | tail -5 ;;
 shipped-then-llc)
   minutes=$1
   python -m anyskill.cli eval-llc models/llc_default.pt --out /tmp/shipped.eval 2>&1 | quiet | grep -v '"clip"\|rank\|fell\|ended_down\|^ *[{}],\?$' | tail -16
