@@ -112,8 +112,7 @@ bench-llc)
 bench)
   minutes=$1; shift
   python -m anyskill.cli bench-render --compile-clip --out "$OUT/bench_render.json" 2>&1 | quiet | tail -5
-  python -m anyskill.cli bench-text --scorer clip-untrained --compile-scorer --compare-projection --max-minutes "$minutes" \
-    --out "$OUT/bench_text_clip_untrained.json" "$@" 2>&1 | quiet | tail -5 ;;
+  bash "$0" bench-text "$minutes" "$@" ;;
 bench-text)  # bench-text alone (no bench-render), e.g. at more worlds: bench-text 2 --num-envs 4096
   minutes=$1; shift
   python -m anyskill.cli bench-text --scorer clip-untrained --compile-scorer --compare-projection --max-minutes "$minutes" \
