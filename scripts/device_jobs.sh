@@ -22,6 +22,9 @@
 #                                                        differences (the A/B of session 23's option), then both eval-llc
 #                                                        (EVAL=0: not; B_ARGS='...': the second run's own arguments
 #                                                        instead of --root-velocity differences; A_ARGS='...': the first's)
+#   bash scripts/device_jobs.sh ab-carried MINUTES [ARGS]  the ab job resuming the run carried in .llc-run/ in both
+#                                                        arms (A_ARGS / B_ARGS: each arm's --set list, which replaces the
+#                                                        carried run's own: repeat what should stay)
 #   bash scripts/device_jobs.sh slim                     the newest $RUN checkpoint slimmed (slim-llc) in 15 MB parts and
 #                                                        the run's config.json -> $OUT (what llc-carried resumes)
 #   bash scripts/device_jobs.sh bench-llc [ARGS]         bench-llc (default 4096 and 16,384 worlds) -> $OUT/bench_llc.json
@@ -137,6 +140,11 @@ ab)
   RUN=/tmp/llcD bash "$0" eval-llc > /tmp/llcD.eval.log 2>&1
   wait
   tail -12 /tmp/llcS.eval.log /tmp/llcD.eval.log ;;
+ab-carried)
+  [ -f .llc-run/config.json ] && ls .llc-run/model_*.pt > /dev/null || { echo "ab-carried: no .llc-run/config.json and model_*.pt"; exit 2; }
+  for r in /tmp/llcS /tmp/llcD; do mkdir -p "$r" && cp -n .llc-run/* "$r/" && chmod u+w "$r"/*; done
+  : "${B_ARGS:?ab-carried: set B_ARGS (the --set list of the second arm)}"
+  bash "$0" ab "$1" --resume "${@:2}" ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &
   bash "$0" text "$@"

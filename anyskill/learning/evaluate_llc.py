@@ -42,9 +42,10 @@ CURVE_TAGS = ["Train/mean_episode_length", "/style_reward", "/fall_rate", "Loss/
 
 
 def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg: dict, motion_lib):
-    """An ``AtomicRunner`` over a fresh env with the checkpoint's weights (no logging)."""
+    """An ``AtomicRunner`` over a fresh env with the checkpoint's weights (no logging); a slim checkpoint
+    (``slim-llc``) loads too, so a run carried back from a GPU session exports and evaluates as it is."""
     from ..envs import HumanoidEnv, LatentEnv
-    from .runner import AtomicRunner
+    from .runner import _SLIM_LOAD, AtomicRunner
 
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
@@ -56,7 +57,8 @@ def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg
     for key, value in state.get("actor_state_dict", {}).items():
         if key in want and want[key].shape != value.shape:
             raise ValueError(f"{checkpoint}: actor {key} has shape {tuple(value.shape)}, this env needs {tuple(want[key].shape)}")
-    runner.load(str(checkpoint), map_location=env.device)
+    slim = "optimizer_state_dict" not in state  # slim-llc's file: the weights without the optimisers' states
+    runner.load(str(checkpoint), map_location=env.device, load_cfg=_SLIM_LOAD if slim else None)
     runner.alg.eval_mode()
     return runner
 

@@ -528,6 +528,11 @@ class TestTinyTraining:
             for k in want[name]:
                 torch.testing.assert_close(seen[name][k], want[name][k], atol=2e-3, rtol=2e-3)  # float16 weights
             assert any(not torch.allclose(fresh[name][k], want[name][k], atol=1e-2) for k in want[name]), name
+        from anyskill.learning.evaluate_llc import load_llc_runner
+
+        loaded = load_llc_runner(slim, *cfgs, motion_lib)  # export-llc and eval-llc take a slim checkpoint as it is
+        for k, v in loaded.alg.actor.state_dict().items():
+            torch.testing.assert_close(v.float(), want["actor"][k], atol=2e-3, rtol=2e-3)
         resumed = train_llc(*cfgs, moved, iterations=1, motion_lib=motion_lib, progress=False, resume=True)
         assert resumed.current_learning_iteration == full.current_learning_iteration + 1
         assert "optimizer_state_dict" in torch.load(latest_checkpoint(moved), map_location="cpu", weights_only=False)
