@@ -142,8 +142,8 @@ ab)
   tail -12 /tmp/llcS.eval.log /tmp/llcD.eval.log ;;
 ab-carried)
   [ -f .llc-run/config.json ] && ls .llc-run/model_*.pt > /dev/null || { echo "ab-carried: no .llc-run/config.json and model_*.pt"; exit 2; }
-  for r in /tmp/llcS /tmp/llcD; do mkdir -p "$r" && cp -n .llc-run/* "$r/" && chmod u+w "$r"/*; done
   : "${B_ARGS:?ab-carried: set B_ARGS (the --set list of the second arm)}"
+  for r in /tmp/llcS /tmp/llcD; do mkdir -p "$r" && cp -n .llc-run/* "$r/" && chmod u+w "$r"/*; done
   bash "$0" ab "$1" --resume "${@:2}" ;;
 finish)
   bash "$0" eval-llc > "$OUT/eval_llc.log" 2>&1 &

@@ -45,7 +45,7 @@ def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg
     """An ``AtomicRunner`` over a fresh env with the checkpoint's weights (no logging); a slim checkpoint
     (``slim-llc``) loads too, so a run carried back from a GPU session exports and evaluates as it is."""
     from ..envs import HumanoidEnv, LatentEnv
-    from .runner import _SLIM_LOAD, AtomicRunner
+    from .runner import AtomicRunner
 
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
@@ -57,8 +57,7 @@ def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg
     for key, value in state.get("actor_state_dict", {}).items():
         if key in want and want[key].shape != value.shape:
             raise ValueError(f"{checkpoint}: actor {key} has shape {tuple(value.shape)}, this env needs {tuple(want[key].shape)}")
-    slim = "optimizer_state_dict" not in state  # slim-llc's file: the weights without the optimisers' states
-    runner.load(str(checkpoint), map_location=env.device, load_cfg=_SLIM_LOAD if slim else None)
+    runner.load(str(checkpoint), map_location=env.device)  # a slim checkpoint too (AtomicRunner.load)
     runner.alg.eval_mode()
     return runner
 

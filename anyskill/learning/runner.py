@@ -43,6 +43,13 @@ class AtomicRunner(OnPolicyRunner):
         os.replace(tmp, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
+    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
+        """rsl-rl's load; a slim checkpoint (:func:`slim_checkpoint`) loads its networks and iteration, and the
+        optimisers start afresh, so a run carried from another machine resumes, exports and evaluates as it is."""
+        if load_cfg is None and _is_slim(Path(path)):
+            load_cfg = _SLIM_LOAD
+        return super().load(path, load_cfg=load_cfg, strict=strict, map_location=map_location)
+
 
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
     """The ``model_<iteration>.pt`` with the highest iteration in ``run_dir`` (None if there is none)."""
@@ -140,8 +147,8 @@ def train_llc(env_cfg, latent_cfg: dict, train_cfg: dict, run_dir: str | Path, *
         warm_start_from_export(runner, init_from)
         print(f"policy and encoder from {init_from}; critic and discriminator start fresh")
     if ckpt is not None:
-        slim = _is_slim(ckpt)
-        runner.load(str(ckpt), map_location=env.device, load_cfg=_SLIM_LOAD if slim else None)
+        slim = _is_slim(ckpt)  # for the message: AtomicRunner.load takes either kind
+        runner.load(str(ckpt), map_location=env.device)
         runner.current_learning_iteration += 1
         print(f"resumed from {ckpt} (iteration {runner.current_learning_iteration})"
               + ("; a slim checkpoint: the optimisers start afresh" if slim else ""))
