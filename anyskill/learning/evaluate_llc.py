@@ -118,6 +118,26 @@ def _fixed_latent_rollout(runner, latents: torch.Tensor, steps: int, start_state
     return torch.stack(features), torch.stack(bodies), fell, ended_down, done_step
 
 
+EVAL_WINDOW_POOL = 4096
+"""The fall-rate episodes' clip windows are the first ``num_envs`` of this many, drawn once on the CPU."""
+
+
+def evaluation_windows(feats, n: int, length: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The evaluation's random clip windows (n, length, F), their clips (n,) and first frames (n,): the first ``n``
+    of :data:`EVAL_WINDOW_POOL` (or of ``n``, if more) drawn by clip weight from a CPU generator seeded 0, so
+    evaluations on the CPU and on a GPU, and with fewer or more worlds, play the same windows (64 worlds: the
+    first 64 episodes of a 256-world evaluation). World w's start state is keyed by w alone (the reset RNG after
+    ``restart_reset_sampling(0)``), so episode w is the same episode everywhere, up to the devices' physics."""
+    gen = torch.Generator().manual_seed(0)
+    pool = max(n, EVAL_WINDOW_POOL)
+    clips = torch.multinomial(feats.clip_weights.float().cpu(), pool, replacement=True, generator=gen)
+    u = torch.rand(pool, generator=gen)
+    span = (feats.clip_num_frames.cpu()[clips] - length + 1).clamp_min(1)
+    starts = (u * span).long().clamp_max(span - 1)
+    clips, starts = clips[:n].to(feats.device), starts[:n].to(feats.device)
+    return feats.windows(clips, starts, length), clips, starts
+
+
 def body_speed(body_pos: torch.Tensor, hz: float, span: int = 1) -> torch.Tensor:
     """(T, ..., B, 3) body positions at ``hz`` -> (T - span, ...) mean speed of the bodies over ``span`` frames [m/s].
     A span of a few frames measures motion, not the frame-to-frame jitter of PD targets (which one frame counts)."""
@@ -136,10 +156,9 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     base, ml, feats, enc = env.env, env.env.motion_lib, alg.motion, alg.encoder
     hz = base.cfg.sim.control_hz
     n = env.num_envs
-    gen = torch.Generator(device=feats.device).manual_seed(0)  # the same latents for every evaluation
     base.restart_reset_sampling(0)
     with torch.inference_mode():
-        windows, win_clips, win_starts = feats.sample_windows(n, enc.window, gen)
+        windows, win_clips, win_starts = evaluation_windows(feats, n, enc.window)  # the same on every device
         z_random = enc(windows)
     episode_steps = int(round(episode_seconds * hz))
     _, bodies_random, fell, ended_down, done_step = _fixed_latent_rollout(runner, z_random, episode_steps, None, action_std)
@@ -190,6 +209,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     ratio_stood = ratio_stood[~ratio_stood.isnan()]  # (a rollout that timed out within its seconds: none at 4 s)
     metrics = {
         "num_worlds": n,
+        "episode_windows": f"the first {n} of {max(n, EVAL_WINDOW_POOL)} drawn on the CPU (seed 0)",  # since session 32
         "action_std": action_std,  # 0: the policy's mean actions (as the high-level policy drives it)
         "episode_seconds": episode_seconds,
         "fall_rate": fall_rate,

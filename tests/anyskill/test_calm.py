@@ -189,6 +189,24 @@ def _tiny_llc_config(*, num_envs: int, hidden: int, window_buffer: int):
     return env_cfg, latent_cfg, train_cfg
 
 
+class TestEvaluationWindows:
+    def test_fewer_worlds_play_the_first_windows_of_more(self, motion_lib):
+        """The fall-rate episodes of a 64-world (CPU) evaluation are the first 64 of a 256-world (GPU) one."""
+        from anyskill.learning.evaluate_llc import EVAL_WINDOW_POOL, evaluation_windows
+        from anyskill.learning.motion_features import MotionFeatures
+
+        feats = MotionFeatures(motion_lib, HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu")), motion_lib=motion_lib))
+        small, clips_s, starts_s = evaluation_windows(feats, 16, 8)
+        large, clips_l, starts_l = evaluation_windows(feats, 64, 8)
+        assert small.shape == (16, 8, feats.num_features)
+        assert torch.equal(clips_s, clips_l[:16]) and torch.equal(starts_s, starts_l[:16]) and torch.equal(small, large[:16])
+        torch.testing.assert_close(large, feats.windows(clips_l, starts_l, 8))
+        assert len(set(clips_l.tolist())) == 3  # drawn from every clip, not one
+        assert (starts_l >= 0).all() and (starts_l + 8 <= feats.clip_num_frames[clips_l]).all()  # whole windows
+        more = evaluation_windows(feats, EVAL_WINDOW_POOL + 8, 8)[1]
+        assert more.shape == (EVAL_WINDOW_POOL + 8,)
+
+
 class TestSlowedClips:
     def test_the_velocity_columns_hold_the_clips_velocities(self, motion_lib):
         """Joint rates are the clips' DOF velocities; the root's two 3-vectors keep their norms (heading frame)."""
