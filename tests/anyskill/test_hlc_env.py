@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -63,10 +65,11 @@ class TestHLCEnv:
     def test_random_episode_lengths_reach_the_humanoid_env_that_times_episodes_out(self, base):
         env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall")
         env.episode_length_buf = torch.tensor([0, 7, 59])  # what rsl-rl's init_at_random_ep_len writes
-        assert env.episode_length_buf.tolist() == [0, 7, 59]
         assert base.episode_length_buf.tolist() == [0, 35, 295]  # LLC steps
         _, _, done, extras = env.step(torch.ones(N, D))
         assert done.tolist() == [False, False, True] and extras["time_outs"].tolist() == [False, False, True]
+        # the HLC's own counter counts on from the values written; the timed-out world starts again at 0
+        assert env.episode_length_buf.tolist() == [1, 8, 0]
 
     def test_manifold_temperature_hands_the_llc_a_soft_nearest_latent(self, base):
         llc = CountingLLC()  # latents: the D axes
@@ -92,6 +95,24 @@ class TestHLCEnv:
         sim = h / torch.sqrt(h**2 + 1.0)
         torch.testing.assert_close(reward, 2.0 * sim + 0.5, atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(extras["log"]["/similarity"], sim.mean(), atol=1e-5, rtol=1e-5)
+        # an action off the LLC's latent set: z_hat is the nearest of latent_candidates latents drawn from the
+        # set. The set holds each axis 64 times and 512 are drawn, so axis 0 (nearest to z) is drawn for every
+        # world but with probability (7/8)^512 ~ 1e-30: z_hat is the nearest latent of the whole set
+        off = CountingLLC()
+        off.latents = off.latents.repeat(64, 1)
+        cfg = HLCConfig(w_text=2.0, w_latent=0.5, latent_candidates=len(off.latents))
+        env = HLCEnv(base, off, HeadHeightScorer(), "stand tall", cfg)
+        action = torch.zeros(N, D)
+        action[:, 0], action[:, 1] = 4.0, 3.0  # unit z = (0.8, 0.6, 0, ...)
+        _, reward, done, _ = env.step(action)
+        assert not done.any()
+        z = F.normalize(action, dim=-1)
+        z_hat = off.latents[torch.cdist(z, off.latents).argmin(dim=-1)]
+        torch.testing.assert_close(z_hat, off.latents[0].expand(N, D))
+        prior = torch.exp(-4.0 * (z - z_hat).norm(dim=-1))  # exp(-4 sqrt(0.4)) ~ 0.08
+        torch.testing.assert_close(prior, torch.full((N,), math.exp(-4.0 * math.sqrt(0.4))))
+        h = base.body_pos_t[:, 2, 2]
+        torch.testing.assert_close(reward, 2.0 * h / torch.sqrt(h**2 + 1.0) + 0.5 * prior, atol=1e-5, rtol=1e-5)
 
     def test_a_named_text_reward_variant_replaces_the_cosine(self, base):
         from anyskill.rewards.variants import make_text_reward

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import shutil
@@ -188,8 +189,24 @@ def test_angles_lie_in_their_joint_range_window_and_limits_report(lib):
     for x in sorted(over, key=lambda x: -x["max_excess_deg"])[:10]:
         frames = f"{x['frames_over']:5d}/{x['frames']:5d} frames"
         print(f"  {x['clip']:45s} {frames}, max {x['max_excess_deg']:6.1f} deg ({x['worst_dof']})")
-    assert len(report) == lib.num_clips
-    assert max(x["max_excess_deg"] for x in report) < 180.0
+    assert [x["clip"] for x in report] == lib.clip_names and [x["frames"] for x in report] == lib.num_frames.tolist()
+    # A known answer: every angle of every clip mid-range, then the right knee 0.1 rad over its upper limit in 3
+    # frames of the walk, the left elbow 0.05 rad under its lower one in one of those frames (a smaller excess, a
+    # DOF before the knee: not the worst) and the knee 5e-5 rad over (within the 1e-4 rad tolerance) in another.
+    c = lib.clip_names.index(WALK)
+    s = int(lib._start[c])
+    knee, elbow = lib.dof_names.index("right_knee"), lib.dof_names.index("left_elbow")
+    known = mid.expand_as(dof).clone()
+    known[s + 5 : s + 8, knee] = hi[knee] + 0.1
+    known[s + 6, elbow] = lo[elbow] - 0.05
+    known[s + 20, knee] = hi[knee] + 5e-5
+    fake = copy.copy(lib)
+    fake._frames = {**lib._frames, "dof_pos": known}
+    rep = fake.joint_limit_report()
+    assert [x["frames_over"] for x in rep] == [3 if i == c else 0 for i in range(lib.num_clips)]
+    assert [x["max_excess_deg"] for x in rep[:c] + rep[c + 1 :]] == [0.0] * (lib.num_clips - 1)
+    assert rep[c]["worst_dof"] == "right_knee"
+    assert rep[c]["max_excess_deg"] == pytest.approx(math.degrees(0.1), abs=1e-3)  # 5.73 deg
 
 
 def test_dof_vel_is_the_finite_difference_of_the_angles(lib):
@@ -199,9 +216,57 @@ def test_dof_vel_is_the_finite_difference_of_the_angles(lib):
     torch.testing.assert_close(f.dof_vel.double(), fd, atol=1e-2, rtol=0)
 
 
-def test_dof_vel_has_no_spikes_from_wraps_or_branch_switches(lib):
-    vel = lib._frames["dof_vel"].abs().max(1).values
-    assert float(vel.max()) < 100.0  # rad/s; a pi jump between frames would be ~94 rad/s per frame pair
+def test_dof_vel_has_no_spikes_from_wraps_or_branch_switches(lib, spec):
+    """Each joint's angular velocity from its ``dof_vel`` (the Euler-rate Jacobian of the stored angles) against the
+    rotation of its local frame between neighbouring frames (the data's quaternions, no angles involved).
+
+    A plain bound on |dof_vel| cannot tell spikes from motion: on the 93 clips it reaches 70.6 rad/s (h_t_74_06, a
+    foot turning 2.2 rad per frame and back), while a 2 pi wrap under central differences at 30 fps is ~94 rad/s and
+    a pi branch switch ~47. Nor can the stored angles' steps: they jump by up to 3.7 rad between frames (branch
+    switches and wraps, by design). Here a wrap misplaces omega by 2 pi * fps / 2 = 94 rad/s and a switch
+    (a + pi, pi - b, c + pi) by over 20 rad/s unless the middle angle is within 0.37 rad of gimbal lock (where a
+    switch barely turns the joint); on the data the largest mismatch is 7.2 rad/s where both neighbouring steps
+    turn the joint by under 0.5 rad (all but 440 of 302,736 joint frames; beyond, finite differences mean nothing).
+    Central differences of the stored angles themselves (what a spike would come from) fail by far."""
+    fr = lib._frames
+    dof, local = fr["dof_pos"].double(), fr["local_rot"].double()
+    g = torch.arange(dof.shape[0])
+    clip = torch.repeat_interleave(torch.arange(lib.num_clips), lib.num_frames)
+    start, end = lib._start[clip], lib._start[clip] + lib.num_frames[clip] - 1
+    nxt, prv = (g + 1).minimum(end), (g - 1).maximum(start)
+    rate = lib.fps.double()[clip] / (nxt - prv)  # 1 / the time between the neighbours
+
+    def turn(b: int, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:  # rotation vector taking frame j's local rotation to frame i's
+        return r.quat_to_exp_map(r.quat_mul(local[i, b], r.quat_conjugate(local[j, b])))
+
+    def mismatch(vel: torch.Tensor) -> float:  # largest |omega from vel - omega from the quaternions| [rad/s], smooth frames
+        worst, col = 0.0, 0
+        for b, body in enumerate(spec.bodies):
+            n = len(body.dofs)
+            if not n:
+                continue
+            fwd, bwd = turn(b, nxt, g), turn(b, g, prv)
+            omega = (fwd + bwd) * rate[:, None]  # parent frame
+            if n == 3:  # R = Rx(a) Ry(b) Rz(c): omega = a' x + b' Rx(a) y + c' Rx(a) Ry(b) z
+                a, bb = dof[:, col], dof[:, col + 1]
+                da, db, dc = vel[:, col], vel[:, col + 1], vel[:, col + 2]
+                from_vel = torch.stack((da + dc * bb.sin(), db * a.cos() - dc * a.sin() * bb.cos(),
+                                        db * a.sin() + dc * a.cos() * bb.cos()), -1)  # fmt: skip
+            else:  # a hinge: its twist rate (the data's elbows and knees do not swing)
+                axis = torch.tensor(body.dofs[0].axis, dtype=torch.float64)
+                from_vel, omega = vel[:, col, None] * axis, (omega @ axis)[:, None] * axis
+            col += n
+            smooth = torch.maximum(fwd.norm(dim=-1), bwd.norm(dim=-1)) < 0.5
+            worst = max(worst, float((from_vel - omega).norm(dim=-1)[smooth].max()))
+        assert col == len(lib.dof_names)
+        return worst
+
+    worst = mismatch(fr["dof_vel"].double())
+    naive = mismatch((dof[nxt] - dof[prv]) * rate[:, None])
+    print(f"\nlargest |omega(dof_vel) - omega(quaternions)|: {worst:.2f} rad/s (central differences of the stored "
+          f"angles: {naive:.0f}); largest |dof_vel| {float(fr['dof_vel'].abs().max()):.1f} rad/s")
+    assert worst < 20.0  # rad/s: 2.8x the data's 7.2, under a wrap's 94 or a switch's 20+ (away from gimbal lock)
+    assert naive > 50.0  # the stored angles do wrap and switch: the check sees it
 
 
 # -------------------------------------------------------------------------------- interpolation

@@ -55,13 +55,36 @@ def test_a_text_naming_a_shipped_scene_object_is_told_its_scene():
     assert scene_named_by("open the door slowly") == "door" and scene_named_by("juggle two balls") == "ball"
     assert scene_named_by("raise both arms") is None and scene_named_by("a ballet leap") is None
 
+def _authored_pose(path, prim_path: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """World position and rotation (xyzw) of a prim as its USD file authors it (pxr alone, none of anyskill)."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    prim = stage.GetPrimAtPath(prim_path)
+    assert prim.IsValid(), f"{path}: no prim {prim_path}"
+    m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+    q = m.ExtractRotationQuat()
+    return torch.tensor(list(m.ExtractTranslation())), torch.tensor([*q.GetImaginary(), q.GetReal()])
+
+
 @pytest.mark.parametrize("name", SCENE_NAMES)
 def test_every_shipped_scene_builds_with_its_object_at_the_authored_pose(name):
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "assets_usd" / "scenes" / f"{name}.usda"
+    want_pos, want_rot = _authored_pose(path, f"/{name}")
     sim, obj = _sim(name)
+    assert obj.scene.path == path
     assert sim.scene_body_names == [name] and sim.model.articulation_count == 2 * 2  # humanoid + object per world
-    pos = obj.pose()[0]
-    torch.testing.assert_close(pos, obj.initial_pos.expand(2, 3))
-    assert float(obj.initial_pos[:2].norm()) < 1.5  # beside the humanoid's start
+    pos, rot, lin, ang = obj.pose()
+    torch.testing.assert_close(pos, want_pos.expand(2, 3), atol=1e-5, rtol=0)
+    qv, qw, uv, uw = rot[:, :3].double(), rot[:, 3:].double(), want_rot[:3].double(), want_rot[3].double()
+    sin_half = (uw * qv - qw * uv - torch.linalg.cross(qv, uv.expand_as(qv))).norm(dim=-1)  # of q * conj(q_usd)
+    assert float(2.0 * torch.asin(sin_half.clamp(max=1.0)).max()) < 1e-4  # rad between simulated and authored
+    torch.testing.assert_close(obj.initial_pos, want_pos, atol=1e-5, rtol=0)
+    assert float(lin.abs().max()) == 0.0 and float(ang.abs().max()) == 0.0  # at rest
+    assert float(want_pos[:2].norm()) < 1.5  # beside the humanoid's start
 
 
 def test_a_reset_puts_the_ball_back_in_the_reset_worlds_only():
@@ -141,7 +164,31 @@ def test_object_phrases_follow_the_object():
         cap.activations(body_pos[:1])
 
 
+def _np_quat(axis, angle: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    return np.r_[axis * math.sin(0.5 * angle), math.cos(0.5 * angle)]  # xyzw
+
+
+def _np_qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    av, aw, bv, bw = a[:3], a[3], b[:3], b[3]
+    return np.r_[aw * bv + bw * av + np.cross(av, bv), aw * bw - av @ bv]
+
+
+def _np_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+
+
 def test_the_hlc_observes_the_object_in_the_heading_frame():
+    """The humanoid turned (90 deg; -120 deg and pitched 0.3 rad, which the heading ignores) and the ball moving and
+    spinning: its 15 columns are its world position relative to the root, its rotated x and z axes and its linear
+    and angular velocity, each turned by minus the root's yaw (numpy here, from the values set)."""
+    from types import SimpleNamespace
+
+    import newton
+
     from tests.anyskill.test_hlc_env import CountingLLC, HeadHeightScorer
 
     scene = load_scene("ball")
@@ -149,12 +196,39 @@ def test_the_hlc_observes_the_object_in_the_heading_frame():
                                  reset_mode="default"))  # fmt: skip
     obj = SceneObject(base.sim, scene)
     env = HLCEnv(base, CountingLLC(), HeadHeightScorer(), "stand tall", scene_object=obj)
+    yaw = np.array([math.pi / 2, -2 * math.pi / 3])
+    root_rot = np.stack([_np_quat((0, 0, 1), yaw[0]),
+                         _np_qmul(_np_quat((0, 0, 1), yaw[1]), _np_quat((0, 1, 0), 0.3))])  # fmt: skip
+    root_pos = np.array([[0.3, -0.2, 0.95], [-0.5, 0.4, 0.9]])
+    f32 = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    zeros = torch.zeros(2, len(base.spec.dof_names))
+    state = SimpleNamespace(root_pos=f32(root_pos), root_rot=f32(root_rot), root_lin_vel=torch.zeros(2, 3),
+                            root_ang_vel=torch.zeros(2, 3), dof_pos=zeros, dof_vel=zeros)  # fmt: skip
+    base.reset_to(torch.arange(2), state)
+    torch.testing.assert_close(wp.to_torch(base.root_pos), state.root_pos, atol=1e-5, rtol=0)
+    ball_pos = np.array([[1.2, 0.5, 0.3], [-0.4, -1.1, 0.6]])
+    ball_rot = np.stack([_np_quat((1, 2, 3), 0.7), _np_quat((-2, 0.5, 1), 2.1)])
+    ball_lin = np.array([[1.0, -2.0, 0.5], [-0.7, 0.3, 1.5]])
+    ball_ang = np.array([[0.3, 4.0, -1.0], [-2.5, 0.2, 0.8]])
+    sim = base.sim
+    jq, jqd = wp.to_torch(sim.views.joint_q), wp.to_torch(sim.views.joint_qd)  # the ball's free joint comes last
+    jq[:, -7:] = f32(np.concatenate((ball_pos, ball_rot), 1))
+    jqd[:, -6:] = f32(np.concatenate((ball_lin, ball_ang), 1))
+    newton.eval_fk(sim.model, sim.state_0.joint_q, sim.state_0.joint_qd, sim.state_0)
+    for got, want in zip(obj.pose(), (ball_pos, ball_rot, ball_lin, ball_ang)):  # the world-frame state set
+        torch.testing.assert_close(got, f32(want), atol=1e-5, rtol=0)
+
     obs = env.get_observations()["policy"]
     assert obs.shape == (2, base.num_obs + 15)
     torch.testing.assert_close(obs[:, : base.num_obs], base.obs_t)
-    root_pos, root_rot = wp.to_torch(base.root_pos), wp.to_torch(base.root_rot)
-    expect = quat_rotate(calc_heading_quat_inv(root_rot), obj.initial_pos - root_pos)
-    torch.testing.assert_close(obs[:, base.num_obs : base.num_obs + 3], expect, atol=1e-5, rtol=0)
+    expect = []
+    for i in range(2):
+        c, s = math.cos(-yaw[i]), math.sin(-yaw[i])
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> heading frame
+        axes = turn @ _np_matrix(ball_rot[i])
+        expect.append(np.concatenate((turn @ (ball_pos[i] - root_pos[i]), axes[:, 0], axes[:, 2],
+                                      turn @ ball_lin[i], turn @ ball_ang[i])))  # fmt: skip
+    torch.testing.assert_close(obs[:, base.num_obs :], f32(expect), atol=1e-5, rtol=0)
     assert env.body_poses().shape == (2, 16, 7) and env.body_names[-1] == "ball"
 
 

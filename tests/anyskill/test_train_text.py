@@ -31,6 +31,43 @@ def _tiny_cfg(num_steps_per_env: int, save_interval: int, hidden: int) -> dict:
     return cfg
 
 
+def _head_height_episode(head: np.ndarray, length: np.ndarray, full: int) -> dict:
+    """What an evaluation reports, recomputed from the head heights of the recorded poses at the HLC steps
+    (head (N, steps + 1): the start, then the state after each HLC step's last LLC step, frames 0, 5, 10, ...)
+    and the episode lengths, by the definitions of ``run_text_episode`` with the head-height scorer:
+
+    - similarity after step t: the cosine of (head height, 1) and the text's (1, 0);
+    - a world's score: 100 x its mean similarity over its episode's steps, the start included, not the step
+      it ended in (its state is already the next episode's start);
+    - fell: the episode ended short of the full length (no drop rule in evaluation: only a fall ends one early);
+    - ended down: fell, or the head under DOWN_HEAD_HEIGHT after each of the last ENDED_DOWN_STEPS HLC steps,
+      the last step (which reset the world) keeping the state of the one before."""
+    from anyskill.envs import DOWN_HEAD_HEIGHT
+    from anyskill.learning.train_text import ENDED_DOWN_STEPS
+
+    assert full >= 2 and (length >= 1).all() and (length <= full).all()
+    similarity = head / np.sqrt(head**2 + 1.0)
+    score = np.array([100.0 * similarity[w, :n].mean() for w, n in enumerate(length)])
+    fell = length < full
+    lo = max(1, full - ENDED_DOWN_STEPS)
+    down = np.array([f or bool((head[w, lo:full] < DOWN_HEAD_HEIGHT).all()) for w, f in enumerate(fell)])
+    return {"similarity": similarity, "score": score, "fell": fell, "ended_down": down,
+            "score_falls_as_zero": np.array([100.0 * similarity[w, :n].sum() / full for w, n in enumerate(length)])}
+
+
+def _check_scores_against_states(saved: dict, states, full: int) -> None:
+    """scores.json agrees with an independent recomputation from states.npz (:func:`_head_height_episode`)."""
+    length, sim = states["episode_length_hlc_steps"], states["similarity"]
+    head = states["body_pos"][:, ::5, list(states["body_names"]).index("head"), 2][:, : sim.shape[1]]
+    want = _head_height_episode(head, length, full)
+    np.testing.assert_allclose(sim, want["similarity"], atol=1e-5, rtol=0)  # the saved similarity is of the poses
+    assert saved["similarity_score"] == pytest.approx(want["score"].mean(), abs=2e-3)
+    assert saved["mean_episode_length_hlc_steps"] == pytest.approx(length.mean())
+    assert saved["fall_rate"] == pytest.approx(want["fell"].mean()) and saved["down_rate"] == pytest.approx(want["ended_down"].mean())
+    # the GIF's world has the highest score with the steps after a fall as 0
+    assert saved["best_world"] == int(want["score_falls_as_zero"].argmax())
+
+
 def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     env = _stand_in_env(4)
     cfg = _tiny_cfg(4, save_interval=1, hidden=16)
@@ -40,8 +77,7 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     scores = evaluate_text_policy(runner, tmp_path / "out", scorer_name="head-height stand-in", renderer=renderer)
     saved = json.loads((tmp_path / "out" / "scores.json").read_text())
     assert saved == scores and saved["scorer"] == "head-height stand-in"
-    assert 0 < saved["similarity_score"] <= 100 and 0 < saved["mean_episode_length_hlc_steps"] <= 4
-    assert saved["fall_rate"] <= saved["down_rate"] <= 1.0 and saved["down_head_height"] == 0.5  # a fall is down too
+    assert saved["down_head_height"] == 0.5
     states = np.load(tmp_path / "out" / "states.npz")
     assert states["body_pos"].shape[0] == 4 and states["body_pos"].shape[2:] == (15, 3)
     assert states["body_rot"].shape[2:] == (15, 4) and list(states["body_names"])[0] == "pelvis"
@@ -49,9 +85,7 @@ def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
     length = states["episode_length_hlc_steps"]
     assert (states["num_frames"] > 5 * (length - 1)).all() and (states["num_frames"] <= 5 * length).all()
     assert states["num_frames"].max() < states["body_pos"].shape[1]
-    # the GIF's world has the highest score with the steps after a fall as 0
-    valid = np.arange(states["similarity"].shape[1])[None, :] <= length[:, None]
-    assert saved["best_world"] == int((states["similarity"] * valid).sum(1).argmax())
+    _check_scores_against_states(saved, states, full=env.max_episode_length)
     for name in ("best_episode.gif", "curves.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
 
@@ -70,7 +104,7 @@ def test_a_policy_trained_on_a_rewrite_is_also_scored_against_the_original_words
     scores = evaluate_text_policy(runner, tmp_path / "out", scorer_name="stand-in", original_text="crouch")
     other = scores["original_text"]
     assert other["text"] == "crouch" and env.text == "stand tall"  # the env is given its own text back
-    assert scores["similarity_score"] > 0
+    _check_scores_against_states(scores, np.load(tmp_path / "out" / "states.npz"), full=env.max_episode_length)
     assert abs(other["similarity_score"] + scores["similarity_score"]) < 1e-3  # the same episodes, the other text
     assert other["fall_rate"] == scores["fall_rate"]
     assert "original_text" not in evaluate_text_policy(runner, tmp_path / "same", scorer_name="stand-in",
@@ -261,16 +295,25 @@ def test_baselines_score_random_and_single_clip_latents():
     env = _stand_in_env(3, episode_length=10, llc=llc)
     out = text_baselines(env)
     assert out["best_clip"] in llc.clip_names
-    assert 0 < out["random_latent_score"] <= 100 and 0 < out["best_clip_latent_score"] <= 100
     # the best clip's latent (its first) is scored again from every world's start
     best = 2 * llc.clip_names.index(out["best_clip"])
-    again = run_text_episode(env, lambda obs, step: llc.latents[best].expand(3, -1))
+    again = run_text_episode(env, lambda obs, step: llc.latents[best].expand(3, -1), record=True)
     assert out["best_clip_latent_score_all_starts"] == round(float(again["score"].mean()), 3)
     assert out["best_clip_latent_fall_rate_all_starts"] == float(again["fell"].float().mean())
     assert out["best_clip_latent_down_rate_all_starts"] == float(again["ended_down"].float().mean())
-    # episodes of 10 LLC steps: at most 2 HLC steps
-    assert 0.0 <= out["random_latent_fall_rate"] <= 1.0 and 0.0 <= out["clip_latent_fall_rate"] <= 1.0
-    assert 1 <= out["best_clip_episode_hlc_steps"] <= 2 and 1 <= out["clip_latent_episode_hlc_steps"] <= 2
+    # the stand-in LLC's actions are zero whatever the latent and every world starts from the default pose:
+    # every baseline's episode is this one, so each number is the recomputation of its recorded poses
+    full = env.max_episode_length  # episodes of 10 LLC steps: 2 HLC steps
+    head = again["frames"][:, ::5, env.body_names.index("head"), 2][:, : full + 1].numpy()
+    want = _head_height_episode(head, again["lengths"].numpy(), full)
+    for key in ("random_latent_score", "best_clip_latent_score", "best_clip_latent_score_all_starts"):
+        assert out[key] == pytest.approx(want["score"].mean(), abs=2e-3), key
+    for key in ("random_latent_fall_rate", "clip_latent_fall_rate", "best_clip_latent_fall_rate_all_starts"):
+        assert out[key] == pytest.approx(want["fell"].mean()), key
+    for key in ("random_latent_down_rate", "best_clip_latent_down_rate_all_starts"):
+        assert out[key] == pytest.approx(want["ended_down"].mean()), key
+    for key in ("random_latent_episode_hlc_steps", "best_clip_episode_hlc_steps", "clip_latent_episode_hlc_steps"):
+        assert out[key] == pytest.approx(again["lengths"].float().mean()), key
     # the 4 clips' first latents were tried, in batches of 3 worlds
     tried = {tuple(row.tolist()) for z in llc.seen for row in z}
     assert {tuple(llc.latents[i].tolist()) for i in (0, 2, 4, 6)} <= tried

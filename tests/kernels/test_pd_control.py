@@ -48,7 +48,8 @@ class TestPDTorques:
         rng = np.random.default_rng(2)
         n, d, coords, dofs = 6, 3, 8, 7
         actions = rng.uniform(-1.5, 1.5, size=(n, d)).astype(np.float32)
-        offset, scale = np.zeros(d, np.float32), np.ones(d, np.float32)
+        offset = rng.normal(size=d).astype(np.float32)
+        scale = rng.uniform(0.1, 2.0, size=d).astype(np.float32)
         q_index = np.array([7, 1, 4], dtype=np.int32)
         qd_index = np.array([6, 0, 3], dtype=np.int32)
         ke = np.array([500.0, 50.0, 5.0], np.float32)
@@ -61,7 +62,7 @@ class TestPDTorques:
             _arr(actions), _arr(offset), _arr(scale), _arr(q_index, wp.int32), _arr(qd_index, wp.int32),
             _arr(ke), _arr(kd), _arr(limit), _arr(q), _arr(qd), f,
         )
-        tau = ke * (np.clip(actions, -1, 1) - q[:, q_index]) - kd * qd[:, qd_index]
+        tau = ke * (offset + scale * np.clip(actions, -1, 1) - q[:, q_index]) - kd * qd[:, qd_index]
         expected = np.zeros((n, dofs), np.float32)
         expected[:, qd_index] = np.clip(tau, -limit, limit)
         np.testing.assert_allclose(f.numpy(), expected, rtol=1e-5, atol=1e-4)
