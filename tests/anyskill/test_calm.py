@@ -168,6 +168,35 @@ class TestLatentEnv:
         _, _, dones, extras = env.step(torch.zeros(6, env.num_actions))
         assert not dones.any() and extras["disc_valid"].tolist() == [1 + min(int(e), 3) + 1 >= 4 for e in end]
 
+    def test_a_latent_changes_exactly_when_its_timer_runs_out_or_the_world_resets(self):
+        """Mid-episode a world keeps its latent until its timer (drawn in latent_steps_min..max) reaches 0, then draws
+        a new one and a new timer; a done world (here: time-outs) and a reset draw a new latent at once."""
+        lo, hi = 2, 4
+        base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=3, device="cpu"), episode_length=9, reset_mode="default"))
+        env = LatentEnv(base, latent_dim=8, disc_window=3, latent_steps_min=lo, latent_steps_max=hi, seed=1)
+        assert ((env.latent_timer >= lo) & (env.latent_timer <= hi)).all()
+        expirations = resets = 0
+        for _ in range(12):
+            z0, t0 = env.latents.clone(), env.latent_timer.clone()
+            _, _, dones, extras = env.step(torch.zeros(3, env.num_actions))
+            torch.testing.assert_close(extras["latents"], z0)  # the step acted with the old latents
+            changed = (env.latents != z0).any(-1)
+            expired = (t0 == 1) & ~dones
+            assert torch.equal(changed[~dones], expired[~dones])
+            assert changed[dones].all()
+            fresh = expired | dones
+            assert torch.equal(env.latent_timer[~fresh], t0[~fresh] - 1)
+            assert ((env.latent_timer[fresh] >= lo) & (env.latent_timer[fresh] <= hi)).all()
+            torch.testing.assert_close(env.latents.norm(dim=-1), torch.ones(3))
+            expirations, resets = expirations + int(expired.sum()), resets + int(dones.sum())
+        assert expirations >= 3 and resets == 3  # every world expired mid-episode and timed out once
+        z0 = env.latents.clone()
+        env.reset()
+        assert (env.latents != z0).any(-1).all()
+        assert ((env.latent_timer >= lo) & (env.latent_timer <= hi)).all()
+        default = LatentEnv(base, latent_dim=8, disc_window=3)  # the defaults: 30..150 control steps
+        assert ((default.latent_timer >= 30) & (default.latent_timer <= 150)).all()
+
     def test_observation_carries_the_latent(self, motion_lib):
         base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=2, device="cpu")), motion_lib=motion_lib)
         env = LatentEnv(base, latent_dim=8, disc_window=3)
@@ -272,6 +301,38 @@ def test_the_shipped_llc_records_the_clips_it_learned_and_an_older_export_reads_
     torch.save(blob, tmp_path / "old.pt")
     assert FrozenLLC(tmp_path / "old.pt").ground_clearance == 0.0
     assert FrozenLLC(shipped).root_velocity == FrozenLLC(tmp_path / "old.pt").root_velocity == "data"  # the data's
+
+
+def test_an_llc_refuses_an_env_of_other_observations_dofs_or_control_rate(tmp_path):
+    """check_env names the mismatch: the observation count, the DOF order or count, the control rate."""
+    from anyskill.learning.frozen_llc import FrozenLLC
+    from anyskill.paths import REPO_ROOT
+
+    shipped = REPO_ROOT / "models" / "llc_default.pt"
+    env = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu"), reset_mode="default"))
+    FrozenLLC(shipped).check_env(env)  # the env it was trained for passes
+    three_keys = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu"), reset_mode="default",
+                                       key_bodies=("right_hand", "left_hand", "right_foot")))
+    with pytest.raises(ValueError, match=f"expects {env.num_obs} observations, the env gives {three_keys.num_obs}"):
+        FrozenLLC(shipped).check_env(three_keys)
+    fast = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=1, device="cpu", control_hz=60), reset_mode="default"))
+    with pytest.raises(ValueError, match="LLC runs at 30 Hz, the env at 60 Hz"):
+        FrozenLLC(shipped).check_env(fast)
+
+    def edited(name, **changes):
+        blob = torch.load(shipped, map_location="cpu", weights_only=False)
+        blob.update(changes)
+        torch.save(blob, tmp_path / name)
+        return FrozenLLC(tmp_path / name)
+
+    names = list(env.spec.dof_names)
+    swapped = names[:3] + [names[4], names[3]] + names[5:]
+    with pytest.raises(ValueError, match=f"DOFs differ from the env's at 3: '{names[4]}' vs '{names[3]}'"):
+        edited("swapped.pt", dof_names=swapped).check_env(env)
+    with pytest.raises(ValueError, match=f"DOFs differ from the env's \\({len(names) - 1} vs {len(names)}\\)"):
+        edited("short.pt", dof_names=names[:-1]).check_env(env)
+    with pytest.raises(ValueError, match="LLC runs at 60 Hz, the env at 30 Hz"):
+        edited("hz.pt", control_hz=60).check_env(env)
 
 
 def test_body_speed_is_the_mean_speed_of_the_bodies_between_frames():

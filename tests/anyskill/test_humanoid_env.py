@@ -114,6 +114,26 @@ class TestStepping:
         assert torch.isfinite(obs["policy"]).all()
         assert env.divergence_total() == before + 1
 
+    def test_a_root_beyond_the_max_distance_or_a_nan_rate_is_reset_to_a_finite_state_and_counted(self, env):
+        """A world whose root left max_root_distance, or with a NaN joint rate, is flagged diverged and
+        terminated, counted once each, and comes back reset near the origin with finite observations."""
+        env.reset()
+        before = env.divergence_total()
+        far = env.cfg.max_root_distance + 500.0
+        wp.to_torch(env.sim.views.joint_q)[2, env.sim.root_q_start] += far
+        wp.to_torch(env.sim.views.joint_qd)[5, 7] = float("nan")
+        obs, _, dones, _ = env.step(torch.zeros(N, env.num_actions))
+        hit = torch.zeros(N, dtype=torch.bool)
+        hit[[2, 5]] = True
+        assert torch.equal(env.diverged_t, hit) and torch.equal(env.terminated_t, hit) and torch.equal(dones, hit)
+        assert env.divergence_total() == before + 2
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(env.body_pos_t).all()
+        assert (env.body_pos_t[[2, 5], 0, :2].norm(dim=-1) < 50).all()  # back near the motion's start, not far off
+        assert torch.isfinite(wp.to_torch(env.sim.views.joint_q)).all() and torch.isfinite(wp.to_torch(env.sim.views.joint_qd)).all()
+        assert env.episode_length_buf[hit].tolist() == [0, 0]
+        env.step(torch.zeros(N, env.num_actions))
+        assert env.divergence_total() == before + 2  # counted once, not again
+
     def test_a_reset_by_mask_resets_only_the_masked_worlds(self, env):
         env.reset()
         for _ in range(3):

@@ -363,6 +363,51 @@ class TestScorerInterface:
         assert a["standing on the right leg"] < 0.05 and a["lifting the left foot off the floor"] < 0.05
 
 
+class TestBuildScorer:
+    """``build_scorer`` (rewards.select) where no CLIP weights are at hand: the hub cache points at an empty folder."""
+
+    @pytest.fixture
+    def no_clip_weights(self, monkeypatch, tmp_path):
+        monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path))
+        monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+        try:
+            import huggingface_hub.constants as hub
+        except ImportError:
+            return
+        monkeypatch.setattr(hub, "HF_HUB_CACHE", str(tmp_path))  # read at import, not per call
+        monkeypatch.setattr(hub, "HF_HUB_OFFLINE", True)
+
+    def test_auto_without_clip_weights_falls_back_to_the_offline_scorer_in_one_line(self, no_clip_weights, monkeypatch):
+        from anyskill.rewards import offline_scorer
+        from anyskill.rewards.clip_scorer import DEFAULT_MODEL, clip_weights_cached
+        from anyskill.rewards.select import build_scorer
+
+        assert not clip_weights_cached()
+        monkeypatch.setattr(offline_scorer, "shared_minilm", lambda device: HashingEmbedder(dim=16))  # cheap stand-in
+        said = []
+        scorer, name = build_scorer("auto", log=said.append)
+        assert isinstance(scorer, OfflineScorer) and name.startswith("offline")
+        assert len(said) == 1 and "\n" not in said[0]
+        assert DEFAULT_MODEL in said[0] and "not cached" in said[0] and said[0].endswith("using the offline scorer")
+
+    def test_clip_asked_for_without_weights_raises_clip_unavailable_naming_them(self, no_clip_weights):
+        from anyskill.rewards.clip_scorer import DEFAULT_MODEL, DEFAULT_PRETRAINED, ClipUnavailable
+        from anyskill.rewards.select import build_scorer
+
+        said = []
+        with pytest.raises(ClipUnavailable, match=f"{DEFAULT_MODEL} weights '{DEFAULT_PRETRAINED}' could not be loaded"
+                                                  "|open_clip_torch is not installed") as err:
+            build_scorer("clip", log=said.append)  # the hub is offline: no download is tried
+        assert "\n" not in str(err.value) and said == []  # no fallback
+
+    def test_an_unknown_kind_names_the_choices(self):
+        from anyskill.rewards.select import SCORER_KINDS, build_scorer
+
+        with pytest.raises(ValueError, match="scorer must be one of") as err:
+            build_scorer("cilp")
+        assert all(kind in str(err.value) for kind in SCORER_KINDS) and "'cilp'" in str(err.value)
+
+
 class TestActivities:
     """The activity lexicon: its file is checked by name, and an activity's text asks for its posecodes."""
 

@@ -10,10 +10,12 @@ from anyskill.kernels import termination
 DEV = "cpu"
 
 
-def _run(heights, q, qd, steps, *, min_steps=2, max_len=10, max_speed=50.0):
+def _run(heights, q, qd, steps, *, min_steps=2, max_len=10, max_speed=50.0, root_x=None, max_dist=100.0):
     n = len(steps)
     body_pos = np.zeros((n, 3, 3), np.float32)
     body_pos[:, :, 2] = heights
+    if root_x is not None:
+        body_pos[:, 0, 0] = root_x
     out = {k: wp.zeros(n, dtype=wp.bool, device=DEV) for k in ("terminated", "truncated", "diverged")}
     count = wp.zeros(1, dtype=wp.int32, device=DEV)
     ep = wp.array(np.array(steps, np.int32), dtype=wp.int32, device=DEV)
@@ -22,7 +24,7 @@ def _run(heights, q, qd, steps, *, min_steps=2, max_len=10, max_speed=50.0):
         wp.array(np.array([-np.inf, -np.inf, 0.15], np.float32), dtype=wp.float32, device=DEV),  # head = body 2
         wp.array(np.asarray(q, np.float32), dtype=wp.float32, device=DEV),
         wp.array(np.asarray(qd, np.float32), dtype=wp.float32, device=DEV),
-        max_episode_length=max_len, min_steps=min_steps, max_joint_speed=max_speed, max_root_distance=100.0,
+        max_episode_length=max_len, min_steps=min_steps, max_joint_speed=max_speed, max_root_distance=max_dist,
         episode_length=ep, divergence_count=count, **out,
     )
     return {k: v.numpy().tolist() for k, v in out.items()}, ep.numpy().tolist(), int(count.numpy()[0])
@@ -52,3 +54,15 @@ class TestTermination:
     def test_a_fall_at_the_time_limit_is_a_termination_not_a_timeout(self):
         flags, _, _ = _run([[0.3, 0.1, 0.1]], np.zeros((1, 2)), np.zeros((1, 2)), steps=[9])
         assert flags["terminated"] == [True] and flags["truncated"] == [False]
+
+    def test_a_far_or_nan_root_and_a_nan_rate_diverge(self):
+        """A root beyond max_root_distance (or not finite) and a NaN joint rate (not caught by the speed test:
+        NaN > max is false) diverge, terminate and are counted; a root just inside the distance does not."""
+        q, qd = np.zeros((5, 4)), np.zeros((5, 3))
+        qd[3, 0] = np.nan
+        root_x = [99.0, 101.0, np.nan, 0.0, 0.0]
+        flags, _, count = _run([[0.9, 0.1, 1.3]] * 5, q, qd, steps=[3] * 5, root_x=root_x, max_dist=100.0)
+        assert flags["diverged"] == [False, True, True, True, False]
+        assert flags["terminated"] == [False, True, True, True, False]
+        assert flags["truncated"] == [False] * 5
+        assert count == 3
