@@ -232,6 +232,9 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "late_speed": late_speed,  # m/s, the fall-rate episodes' last 2 s (worlds that ran the whole episode)
         "late_speed_worlds": int(whole.sum()),
         "clip_speed": clip_speed,  # m/s, every frame of every clip
+        # per fall-rate episode (world w plays window w of the shared list): to set two devices' episodes side by side
+        "episode_fell": [int(x) for x in fell.tolist()],
+        "episode_clip": [ml.clip_names[c] for c in win_clips.tolist()],
         # which motions the LLC can do: per clip, the fidelity rollout's retrieval rank (1 = its own clip) and its end
         "per_clip": [{"clip": name, "rank": int(r) + 1, "fell": bool(fl), "ended_down": bool(dn), "speed_ratio": round(sr, 4)}
                      for name, r, fl, dn, sr in zip(ml.clip_names, rank.tolist(), clip_fell, clip_down, speed_ratio)],

@@ -382,6 +382,9 @@ class TestTinyTraining:
 
         metrics = evaluate_llc(runner, tmp_path / "eval", episode_seconds=0.5, fidelity_seconds=1.0, num_videos=2, run_dir=tmp_path)
         assert metrics["num_clips"] == 3 and 0.0 <= metrics["fall_rate"] <= 1.0 and 0.0 <= metrics["fall_rate_matched"] <= 1.0
+        assert len(metrics["episode_fell"]) == runner.env.num_envs and set(metrics["episode_fell"]) <= {0, 1}
+        assert metrics["fall_rate"] == pytest.approx(sum(metrics["episode_fell"]) / runner.env.num_envs)
+        assert set(metrics["episode_clip"]) <= set(motion_lib.clip_names)
         assert metrics["fall_rate"] <= metrics["down_rate"] <= 1.0 and metrics["fall_rate_matched"] <= metrics["down_rate_matched"]
         assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
         per_clip = metrics["per_clip"]
