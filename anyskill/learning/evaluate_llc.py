@@ -57,7 +57,7 @@ def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg
     for key, value in state.get("actor_state_dict", {}).items():
         if key in want and want[key].shape != value.shape:
             raise ValueError(f"{checkpoint}: actor {key} has shape {tuple(value.shape)}, this env needs {tuple(want[key].shape)}")
-    runner.load(str(checkpoint), map_location=env.device)  # a slim checkpoint too (AtomicRunner.load)
+    runner.load(str(checkpoint), map_location=env.device)
     runner.alg.eval_mode()
     return runner
 
@@ -130,11 +130,10 @@ def evaluation_windows(feats, n: int, length: int) -> tuple[torch.Tensor, torch.
     ``restart_reset_sampling(0)``), so episode w is the same episode everywhere, up to the devices' physics."""
     gen = torch.Generator().manual_seed(0)
     pool = max(n, EVAL_WINDOW_POOL)
-    clips = torch.multinomial(feats.clip_weights.float().cpu(), pool, replacement=True, generator=gen)
-    u = torch.rand(pool, generator=gen)
-    span = (feats.clip_num_frames.cpu()[clips] - length + 1).clamp_min(1)
-    starts = (u * span).long().clamp_max(span - 1)
-    clips, starts = clips[:n].to(feats.device), starts[:n].to(feats.device)
+    clips = torch.multinomial(feats.clip_weights.float().cpu(), pool, replacement=True, generator=gen)[:n]
+    u = torch.rand(pool, generator=gen)[:n]
+    clips = clips.to(feats.device)
+    starts = feats.starts_at(clips, length, u.to(feats.device))
     return feats.windows(clips, starts, length), clips, starts
 
 

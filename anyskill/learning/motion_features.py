@@ -50,8 +50,12 @@ class MotionFeatures:
 
     def sample_starts(self, clip_ids: Tensor, length: int, generator: torch.Generator | None = None) -> Tensor:
         """(n,) first frames of windows of ``length`` frames, uniform within each clip (clamped for short clips)."""
+        return self.starts_at(clip_ids, length, torch.rand(clip_ids.shape[0], device=self.device, generator=generator))
+
+    def starts_at(self, clip_ids: Tensor, length: int, u: Tensor) -> Tensor:
+        """(n,) first frames of windows of ``length`` frames at fractions ``u`` (n,) in [0, 1) of each clip's span
+        of window starts (clamped for short clips): :meth:`sample_starts` with the uniform draws given."""
         span = (self.clip_num_frames[clip_ids] - length + 1).clamp_min(1)
-        u = torch.rand(clip_ids.shape[0], device=self.device, generator=generator)
         return (u * span).long().clamp_max(span - 1)
 
     def windows(self, clip_ids: Tensor, starts: Tensor, length: int) -> Tensor:
