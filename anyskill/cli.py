@@ -579,6 +579,27 @@ def _llc_motion_options(root_velocity: str | None, resumed: dict | None, where: 
     return options
 
 
+def _llc_num_envs(given: int | None, device: str, resumed: dict | None, where: Path | None = None) -> int:
+    """train-llc's world count: ``given``, else the resumed run's own (``resumed``: its config.json, read from
+    ``where``) where it ran on the same kind of device (a GPU run resumed on the CPU takes the CPU's default),
+    else 4096 on a GPU and 16 on the CPU."""
+    default = 4096 if device.startswith("cuda") else 16
+    recorded = None
+    if resumed is not None:
+        try:
+            sim = resumed["env"]["sim"]
+            recorded, recorded_device = int(sim["num_worlds"]), str(sim["device"] or "")
+        except (KeyError, TypeError, ValueError) as e:
+            raise SystemExit(f"train-llc --resume: {where}: no env.sim.num_worlds / env.sim.device ({e!r})") from None
+        if recorded_device.startswith("cuda") != device.startswith("cuda"):
+            recorded = None  # another kind of device: its count says nothing about this one
+    if given is None:
+        return default if recorded is None else recorded
+    if recorded is not None and given != recorded:
+        print(f"note: --num-envs {given} replaces the {recorded} worlds this run was trained with")
+    return given
+
+
 def _cmd_train_llc(args) -> None:
     from .learning import train_llc
     from .motion import MotionLib
@@ -591,10 +612,10 @@ def _cmd_train_llc(args) -> None:
     device = resolve_device(args.device)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: one process per GPU, each with its own worlds
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
-    num_envs = args.num_envs or (4096 if device.startswith("cuda") else 16)
     run_dir = Path(args.run_dir)
     saved = run_dir / "config.json"
     resumed = _resumed_run_config(saved) if args.resume else None  # the run's own settings, read once
+    num_envs = _llc_num_envs(args.num_envs, device, resumed, saved)
     fall = _llc_fall_head_height(args.fall_head_height, resumed, saved)
     env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed, fall_head_height=fall)
     if args.save_interval:
@@ -791,7 +812,8 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("train-llc", help="train the CALM low-level controller (rsl-rl PPO + encoder + discriminator)")
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
-    p.add_argument("--num-envs", type=int, default=None, help="worlds (default: 4096 on GPU, 16 on CPU)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="worlds (default: 4096 on GPU, 16 on CPU; a resumed run keeps its own on the same kind of device)")
     p.add_argument("--iterations", type=int, default=1000)
     p.add_argument("--run-dir", default="runs/llc")
     p.add_argument("--resume", action="store_true", help="continue from the newest model_*.pt in --run-dir")

@@ -55,3 +55,21 @@ def test_train_llc_falls_at_half_a_metre_unless_told_and_a_resumed_run_keeps_its
     config.write_text(json.dumps({"env": {}}))
     with pytest.raises(SystemExit, match="min_body_height"):
         _llc_fall_head_height(None, _resumed_run_config(config), config)
+
+
+def test_train_llc_resumed_run_keeps_its_world_count_on_the_same_kind_of_device(tmp_path, capsys):
+    import json
+
+    from anyskill.cli import _llc_num_envs, _resumed_run_config
+
+    assert _llc_num_envs(None, "cuda:0", None) == 4096 and _llc_num_envs(None, "cpu", None) == 16
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"env": {"sim": {"num_worlds": 16384, "device": "cuda:0"}}}))
+    resumed = _resumed_run_config(config)
+    assert _llc_num_envs(None, "cuda:0", resumed, config) == 16384  # went on at 4096 before session 33
+    assert _llc_num_envs(None, "cpu", resumed, config) == 16  # a GPU run's count is not the CPU's
+    assert _llc_num_envs(8192, "cuda:0", resumed, config) == 8192
+    assert "replaces the 16384 worlds" in capsys.readouterr().out
+    config.write_text(json.dumps({"env": {"min_body_height": {"head": 0.5}}}))
+    with pytest.raises(SystemExit, match="num_worlds"):
+        _llc_num_envs(None, "cuda:0", _resumed_run_config(config), config)
