@@ -162,6 +162,8 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     episode_steps = int(round(episode_seconds * hz))
     _, bodies_random, fell, ended_down, done_step = _fixed_latent_rollout(runner, z_random, episode_steps, None, action_std)
     fall_rate = float(fell.float().mean())
+    hold = int(env.latent_steps[1])  # training holds a latent at most this many steps: later falls are off that
+    fall_rate_within_hold = float((fell & (done_step < hold)).float().mean())
     span = max(1, int(round(hz / 3)))  # speeds over a third of a second (10 frames at 30 Hz): motion, not jitter
     last = episode_steps - 1  # a world that times out does so in the last step: its last frame is the next start
     late = body_speed(bodies_random[last - int(round(2 * hz)) - span : last], hz, span).mean(0)  # (N,) over the 2 s before it
@@ -213,6 +215,9 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "episode_seconds": episode_seconds,
         "fall_rate": fall_rate,
         "fall_rate_matched": fall_rate_matched,
+        # fell before training's longest hold of one latent (latent_steps_max: 150 steps, 5 s): the rest fell later
+        "fall_rate_within_latent_hold": fall_rate_within_hold,
+        "latent_hold_seconds": hold / hz,
         "down_rate": float(ended_down.float().mean()),  # fell, or lay on the ground over the last second
         "down_rate_matched": float(down_matched.float().mean()),
         "fidelity_seconds": fidelity_seconds,
@@ -233,6 +238,7 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "clip_speed": clip_speed,  # m/s, every frame of every clip
         # per fall-rate episode (world w plays window w of the shared list): to set two devices' episodes side by side
         "episode_fell": [int(x) for x in fell.tolist()],
+        "episode_fall_seconds": [round((int(t) + 1) / hz, 3) if f else None for f, t in zip(fell.tolist(), done_step.tolist())],
         "episode_clip": [ml.clip_names[c] for c in win_clips.tolist()],
         # which motions the LLC can do: per clip, the fidelity rollout's retrieval rank (1 = its own clip) and its end
         "per_clip": [{"clip": name, "rank": int(r) + 1, "fell": bool(fl), "ended_down": bool(dn), "speed_ratio": round(sr, 4)}

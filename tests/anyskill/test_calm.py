@@ -385,6 +385,11 @@ class TestTinyTraining:
         assert len(metrics["episode_fell"]) == runner.env.num_envs and set(metrics["episode_fell"]) <= {0, 1}
         assert metrics["fall_rate"] == pytest.approx(sum(metrics["episode_fell"]) / runner.env.num_envs)
         assert set(metrics["episode_clip"]) <= set(motion_lib.clip_names)
+        fall_s = metrics["episode_fall_seconds"]  # when each fallen episode fell, None for the rest
+        assert [s is not None for s in fall_s] == [bool(f) for f in metrics["episode_fell"]]
+        assert all(0.0 < s <= 0.5 for s in fall_s if s is not None)
+        assert metrics["latent_hold_seconds"] == pytest.approx(latent_cfg["latent_steps_max"] / 30)
+        assert metrics["fall_rate_within_latent_hold"] == metrics["fall_rate"]  # 0.5 s episodes end within the hold
         assert metrics["fall_rate"] <= metrics["down_rate"] <= 1.0 and metrics["fall_rate_matched"] <= metrics["down_rate_matched"]
         assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
         per_clip = metrics["per_clip"]
