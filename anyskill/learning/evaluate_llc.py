@@ -156,6 +156,9 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
     hz = base.cfg.sim.control_hz
     n = env.num_envs
     base.restart_reset_sampling(0)
+    base.reset()  # the fall-rate episodes' starts, recorded: the rollout below draws them again from the same counter
+    start_clip, start_time = base.reset_clip_t.cpu().numpy().copy(), base.reset_time_t.cpu().numpy().copy()
+    base.restart_reset_sampling(0)
     with torch.inference_mode():
         windows, win_clips, win_starts = evaluation_windows(feats, n, enc.window)  # the same on every device
         z_random = enc(windows)
@@ -240,6 +243,9 @@ def evaluate_llc(runner, out_dir: str | Path, *, episode_seconds: float = 10.0, 
         "episode_fell": [int(x) for x in fell.tolist()],
         "episode_fall_seconds": [round((int(t) + 1) / hz, 3) if f else None for f, t in zip(fell.tolist(), done_step.tolist())],
         "episode_clip": [ml.clip_names[c] for c in win_clips.tolist()],
+        # where each of those episodes started: a clip's frame (its name, seconds into it), or the rest pose (None)
+        "episode_start_clip": [ml.clip_names[int(c)] if c >= 0 else None for c in start_clip],
+        "episode_start_seconds": [round(float(t), 4) if c >= 0 else None for c, t in zip(start_clip, start_time)],
         # which motions the LLC can do: per clip, the fidelity rollout's retrieval rank (1 = its own clip) and its end
         "per_clip": [{"clip": name, "rank": int(r) + 1, "fell": bool(fl), "ended_down": bool(dn), "speed_ratio": round(sr, 4)}
                      for name, r, fl, dn, sr in zip(ml.clip_names, rank.tolist(), clip_fell, clip_down, speed_ratio)],

@@ -390,6 +390,13 @@ class TestTinyTraining:
         assert all(0.0 < s <= 0.5 for s in fall_s if s is not None)
         assert metrics["latent_hold_seconds"] == pytest.approx(latent_cfg["latent_steps_max"] / 30)
         assert metrics["fall_rate_within_latent_hold"] == metrics["fall_rate"]  # 0.5 s episodes end within the hold
+        base = runner.env.env  # the recorded starts are the ones the episodes' counter draws
+        base.restart_reset_sampling(0)
+        base.reset()
+        assert metrics["episode_start_clip"] == [motion_lib.clip_names[int(c)] for c in base.reset_clip_t.cpu().numpy()]
+        assert metrics["episode_start_seconds"] == pytest.approx(base.reset_time_t.cpu().numpy().tolist(), abs=1e-4)
+        lengths = {name: float(t) for name, t in zip(motion_lib.clip_names, motion_lib.durations.tolist())}
+        assert all(0.0 <= t <= lengths[c] for c, t in zip(metrics["episode_start_clip"], metrics["episode_start_seconds"]))
         assert metrics["fall_rate"] <= metrics["down_rate"] <= 1.0 and metrics["fall_rate_matched"] <= metrics["down_rate_matched"]
         assert 0.0 <= metrics["top1_retrieval"] <= metrics["top5_retrieval"] == 1.0  # 3 clips: the commanded one is always in the top 5
         per_clip = metrics["per_clip"]
