@@ -477,8 +477,8 @@ def _cmd_eval_llc(args) -> None:
     out = Path(args.out or ckpt.parent / "eval")
     metrics = evaluate_llc(runner, out, episode_seconds=args.episode_seconds, fidelity_seconds=args.fidelity_seconds,
                            run_dir=run_dir, action_std=args.action_std)
-    print(json.dumps({k: v for k, v in metrics.items() if k not in ("per_clip", "episode_fell", "episode_fall_seconds", "episode_clip",
-                                                                    "episode_start_clip", "episode_start_seconds")}, indent=2))
+    # the summary only: the per-clip and per-episode lists stay in eval.json
+    print(json.dumps({k: v for k, v in metrics.items() if not isinstance(v, list)}, indent=2))
     up = [c["clip"] for c in metrics["per_clip"] if not c["ended_down"]]
     print(f"{len(up)} of {metrics['num_clips']} clips stay up through their own {args.fidelity_seconds:g} s rollout"
           + (f": {', '.join(n.removesuffix('.npz') for n in up[:8])}{' ...' if len(up) > 8 else ''}" if up else "")
