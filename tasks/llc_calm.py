@@ -73,6 +73,7 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
             "slow_clip_weight": 0.0,  # > 0: the clips played slower are a further fake class of D (logged at any weight)
             "slow_clip_max_rate": 0.5,  # their rates: uniform in [0, this] times the clip's speed (0: a still pose)
             "policy_replay_size": 0,  # > 0: windows of earlier rollouts kept for D (half its policy minibatch), as AMP/CALM do
+            "hard_start_share": 0.0,  # > 0: that share of reference starts drawn by the start clips' fall rates (PHC's mining)
         },
         "actor": {
             "class_name": "MLPModel",

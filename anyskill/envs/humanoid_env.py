@@ -186,6 +186,18 @@ class HumanoidEnv(VecEnv):
                  "root_lin_vel", "root_ang_vel", "dof_pos", "dof_next", "dof_vel", "dof_center")
         return [wp.from_torch(tab[k], dtype=dtypes.get(k, wp.float32)) for k in order]
 
+    def set_start_weights(self, weights: torch.Tensor) -> None:
+        """Draw reference starts' clips by ``weights`` (C,) from now on (in place: the captured step sees it).
+        The library's own weights are ``motion_lib.weights``; latents and D's windows are not affected."""
+        if self.motion_lib is None or self.cfg.reset_mode != "reference":
+            raise ValueError("set_start_weights needs reference starts (reset_mode='reference' and a MotionLib)")
+        cdf = self._motion_tensors["clip_cdf"]
+        weights = torch.as_tensor(weights, device=cdf.device, dtype=torch.float64).flatten()
+        if weights.shape != cdf.shape or not torch.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
+            raise ValueError(f"start weights must be {tuple(cdf.shape)} finite, >= 0 and not all 0")
+        c = torch.cumsum(weights, 0)
+        cdf.copy_((c / c[-1]).float())
+
     @property
     def episode_length_buf(self) -> torch.Tensor:
         """(num_envs,) int32 steps since each world's reset (shares memory with the kernels)."""

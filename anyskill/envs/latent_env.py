@@ -8,7 +8,8 @@ so the last transition of an episode pairs with its own history, never the next 
 first state — with the latent that produced it (``extras["disc_windows"]``,
 ``extras["latents"]``) and the motion window that latent was encoded from
 (``extras["latent_source"]``: clip, start frame). ``extras["disc_valid"]`` is False for windows
-that still contain the padding of a fresh episode. The style reward comes from ``reward_fn(windows, latents)``,
+that still contain the padding of a fresh episode; ``extras["episode_start_clip"]`` is the clip each
+world's episode started in (-1: the rest pose), for an episode that ended this step too. The style reward comes from ``reward_fn(windows, latents)``,
 attached by the learner (zeros until then). With ``reference_rows`` attached (the learner's
 motion features), an episode started from a motion frame begins with that clip's preceding
 frames as its history, as CALM does, instead of copies of its first state: the first steps'
@@ -56,6 +57,7 @@ class LatentEnv(VecEnv):
         self.latent_source = torch.full((n, 2), -1, dtype=torch.long, device=self.device)  # (clip, start); -1: none
         self.history = torch.zeros(n, disc_window, env.num_obs, device=self.device)
         self.history_len = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.start_clip = torch.full((n,), -1, dtype=torch.long, device=self.device)  # the clip each episode started in
         self._restart(torch.arange(n, device=self.device))
 
     # ----------------------------------------------------------------------------- latents
@@ -81,6 +83,7 @@ class LatentEnv(VecEnv):
         preceding frames for a reference start (with ``reference_rows``), else (and before a clip's start)
         copies of the reset state."""
         obs = self.env.obs_t[ids]
+        self.start_clip[ids] = self.env.reset_clip_t[ids].long()
         history = obs[:, None, :].expand(-1, self.disc_window, -1).clone()
         count = torch.zeros(ids.numel(), dtype=torch.long, device=self.device)
         if self.reference_rows is not None and ids.numel() > 0:
@@ -121,6 +124,7 @@ class LatentEnv(VecEnv):
         self.history.copy_(windows)
         rewards = self.reward_fn(windows, z) if self.reward_fn is not None else torch.zeros(self.num_envs, device=self.device)
         self.latent_timer.sub_(1)
+        start_clip = self.start_clip.clone()  # of the episodes this step was in (the ended ones' included)
         done_ids = dones.nonzero(as_tuple=False).flatten()
         self._restart(done_ids)
         expired = ((self.latent_timer <= 0) & ~dones).nonzero(as_tuple=False).flatten()
@@ -129,5 +133,6 @@ class LatentEnv(VecEnv):
         extras["latents"] = z
         extras["latent_source"] = source
         extras["disc_valid"] = valid
+        extras["episode_start_clip"] = start_clip
         extras["log"]["/style_reward"] = rewards.mean()
         return self.get_observations(), rewards, dones, extras

@@ -13,6 +13,8 @@ checkpoint. ``policy_warmup_updates`` > 0 holds the policy for a run's first upd
 critic and D catch up with a policy that starts trained (``train-llc --init-from``). ``slow_clip_weight`` > 0
 adds a fourth class to D's loss: the clips played slower (0 to ``slow_clip_max_rate`` times their speed), as fakes;
 ``policy_replay_size`` > 0 keeps a replay of earlier rollouts' policy windows, half of D's policy minibatch.
+``hard_start_share`` > 0 draws that share of the reference starts from clips by their episodes' fall rates
+(``start_mining``), updated once per update.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from rsl_rl.utils import reduce_gradients_in_buckets
 from . import calm_losses as L
 from .motion_features import MotionFeatures
 from .networks import ConditionalDiscriminator, FeatureNormalizer, MotionEncoder
+from .start_mining import FallWeightedStarts
 
 __all__ = ["CALM", "TimeBudgetReached"]
 
@@ -49,7 +52,7 @@ class CALM(PPO):
                  alignment_weight: float = 0.1, uniformity_weight: float = 0.05, discriminator_batch_size: int = 4096,
                  discriminator_updates: int = 8, policy_window_buffer: int = 65536, style_reward_scale: float = 1.0,
                  policy_warmup_updates: int = 0, slow_clip_weight: float = 0.0, slow_clip_max_rate: float = 0.5,
-                 policy_replay_size: int = 0, **ppo_kwargs):
+                 policy_replay_size: int = 0, hard_start_share: float = 0.0, **ppo_kwargs):
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.calm_cfg = dict(latent_dim=latent_dim, encoder_window=encoder_window, encoder_hidden_dims=tuple(encoder_hidden_dims),
                              discriminator_hidden_dims=tuple(discriminator_hidden_dims))
@@ -74,6 +77,10 @@ class CALM(PPO):
         if policy_replay_size < 0:
             raise ValueError(f"policy_replay_size must be >= 0, got {policy_replay_size}")
         self.policy_replay_size = policy_replay_size  # > 0: half of D's policy windows come from earlier rollouts
+        if not 0.0 <= hard_start_share <= 1.0:
+            raise ValueError(f"hard_start_share must be in [0, 1], got {hard_start_share}")
+        self.hard_start_share = hard_start_share  # > 0: that share of reference starts drawn by the clips' fall rates
+        self.start_mining: FallWeightedStarts | None = None
         self.progress = None  # an optional tqdm bar, advanced once per update
         self.updates_done = 0  # updates finished in this process (what an interrupted run saves)
         self.deadline: float | None = None  # wall-clock time after which update() stops the run
@@ -116,6 +123,9 @@ class CALM(PPO):
         self._replay_latents = torch.zeros(r, c["latent_dim"], device=self.device)
         self._replay_sources = torch.full((r, 2), -1, dtype=torch.long, device=self.device)
         self._replay_count = self._replay_next = 0
+        if self.hard_start_share > 0:
+            self.start_mining = FallWeightedStarts(base.motion_lib.weights.to(self.device), self.hard_start_share)
+            self._start_env = base
         latent_env.reward_fn = self.style_reward
         latent_env.latent_sampler = self.sample_latents
         latent_env.reference_rows = self.motion.rows_before
@@ -165,6 +175,10 @@ class CALM(PPO):
         self._policy_sources[rows] = extras["latent_source"][pick].to(self.device)
         self._policy_valid[rows] = extras["disc_valid"][pick].to(self.device)
         self._buffer_step += 1
+        if self.start_mining is not None:
+            ended = dones.to(self.device).bool()
+            self.start_mining.record(extras["episode_start_clip"].to(self.device), ended,
+                                     ended & ~extras["time_outs"].to(self.device).bool())
         super().process_env_step(obs, rewards, dones, extras)
 
     # ----------------------------------------------------------------------------- training
@@ -294,11 +308,21 @@ class CALM(PPO):
         else:
             loss_dict = super().update()
         loss_dict.update(self.calm_update())
+        if self.start_mining is not None:
+            loss_dict.update(self._update_start_weights())
         self._buffer_step = 0
         self.updates_done += 1
         if self.progress is not None:
             self.progress.update(1)
         return loss_dict
+
+    def _update_start_weights(self) -> dict[str, float]:
+        """New reference-start weights from the fall counts; logs the largest weight against the library's and
+        the highest clip fall rate."""
+        weights = self.start_mining.update()
+        self._start_env.set_start_weights(weights)
+        ratio, rate = (weights / self.start_mining.base).max(), self.start_mining.fall_rates().max()
+        return {"start_weight_max_ratio": float(ratio), "start_fall_rate_max": float(rate)}
 
     def _update_holding_policy(self) -> dict[str, float]:
         """PPO's update with the actor held: the critic learns, the policy (weights, observation normaliser) and
@@ -336,6 +360,8 @@ class CALM(PPO):
         saved["discriminator_state_dict"] = self.discriminator.state_dict()
         saved["calm_optimizer_state_dict"] = self.calm_optimizer.state_dict()
         saved["calm_cfg"] = dict(self.calm_cfg, disc_window=self.disc_window)
+        if self.start_mining is not None:
+            saved["start_mining"] = self.start_mining.state_dict()
         return saved
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -345,4 +371,7 @@ class CALM(PPO):
             self.discriminator.load_state_dict(loaded_dict["discriminator_state_dict"], strict=strict)
             if load_cfg is None or load_cfg.get("optimizer"):
                 self.calm_optimizer.load_state_dict(loaded_dict["calm_optimizer_state_dict"])
+        if self.start_mining is not None and "start_mining" in loaded_dict:  # the run's counts, and its start weights
+            self.start_mining.load_state_dict({k: v.to(self.device) for k, v in loaded_dict["start_mining"].items()})
+            self._start_env.set_start_weights(self.start_mining.weights())
         return load_iteration

@@ -495,6 +495,49 @@ class TestTinyTraining:
             alg._store_replay(valid)
         assert alg._replay_count == 16 and alg._replay_next == (2 + 9 * 2) % 16
 
+    def test_hard_start_mining_counts_each_ended_episode_by_its_start_clip_and_sets_the_start_weights(self, motion_lib, tmp_path):
+        from anyskill.learning import AtomicRunner
+
+        env_cfg, latent_cfg, train_cfg = _tiny_llc_config(num_envs=4, hidden=16, window_buffer=16)
+        env_cfg.episode_length = 2  # an episode ends (a time-out) every other step
+        train_cfg["algorithm"]["hard_start_share"] = 0.5
+        runner = AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None,
+                              device="cpu")
+        env, alg, mining = runner.env, runner.alg, runner.alg.start_mining
+        ended = torch.zeros(motion_lib.num_clips, dtype=torch.float64)
+        with torch.no_grad():
+            obs = env.get_observations()
+            for _ in range(4):
+                started = env.env.reset_clip_t.long().clone()  # each world's current episode's start clip
+                obs, rewards, dones, extras = env.step(alg.act(obs))
+                assert torch.equal(extras["episode_start_clip"], started)
+                ended.index_add_(0, started, dones.double())
+                alg.process_env_step(obs, rewards, dones, extras)
+        assert ended.sum() == 8 and torch.equal(mining._new_episodes, ended) and mining._new_falls.sum() == 0
+        stats = alg._update_start_weights()
+        rates = (0.0 + 5 * 0.1) / (ended + 5)  # no falls: the prior, shrunk by the episodes seen
+        base = motion_lib.weights.double()
+        want = 0.5 * base + 0.5 * base * rates / (base * rates).sum()
+        torch.testing.assert_close(mining.weights(), want)
+        torch.testing.assert_close(env.env._motion_tensors["clip_cdf"], (want.cumsum(0) / want.sum()).float())
+        assert stats["start_fall_rate_max"] == pytest.approx(float(rates.max()))
+        # a clip whose episodes fall gets more of the starts; the counts decay once per update
+        mining.record(torch.tensor([0, 0, 1]), torch.tensor([True, True, True]), torch.tensor([True, True, False]))
+        mining.update()
+        w = mining.weights()
+        assert w[0] / base[0] > w[1] / base[1] and w[0] / base[0] > 1.0 and float(w.sum()) == pytest.approx(1.0)
+        torch.testing.assert_close(mining.episodes, 0.9 * ended + torch.tensor([2.0, 1.0, 0.0], dtype=torch.float64))
+        saved = alg.save()  # the counts go into the checkpoint and come back with the start weights
+        alg.start_mining.episodes.zero_()
+        alg.start_mining.falls.zero_()
+        env.env.set_start_weights(base)
+        alg.load(saved, None, strict=True)
+        torch.testing.assert_close(alg.start_mining.weights(), w)
+        torch.testing.assert_close(env.env._motion_tensors["clip_cdf"], (w.cumsum(0) / w.sum()).float())
+        with pytest.raises(ValueError, match="hard_start_share"):
+            train_cfg["algorithm"]["hard_start_share"] = 1.5
+            AtomicRunner(LatentEnv(HumanoidEnv(env_cfg, motion_lib=motion_lib), **latent_cfg), train_cfg, log_dir=None, device="cpu")
+
     def test_a_new_run_starts_from_an_exported_llc(self, motion_lib, tmp_path):
         from anyskill.learning import AtomicRunner, train_llc
         from anyskill.learning.frozen_llc import FrozenLLC, export_llc, warm_start_from_export

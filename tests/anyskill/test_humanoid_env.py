@@ -134,6 +134,24 @@ class TestStepping:
         env.step(torch.zeros(N, env.num_actions))
         assert env.divergence_total() == before + 2  # counted once, not again
 
+    def test_start_weights_choose_the_start_clips_and_bad_weights_are_refused(self, env, motion_lib):
+        two = torch.zeros(motion_lib.num_clips, dtype=torch.float64)
+        two[[3, 7]] = torch.tensor([1.0, 3.0], dtype=torch.float64)
+        try:
+            env.set_start_weights(two)
+            clips = []
+            for _ in range(6):
+                env.reset()
+                clips += env.reset_clip_t.tolist()
+            assert set(clips) == {3, 7} and 0.55 < clips.count(7) / len(clips) < 0.95  # 3 to 1, 48 starts
+            with pytest.raises(ValueError, match="start weights"):
+                env.set_start_weights(torch.ones(motion_lib.num_clips - 1))
+            with pytest.raises(ValueError, match="start weights"):
+                env.set_start_weights(-two)
+        finally:
+            env.set_start_weights(motion_lib.weights)
+        torch.testing.assert_close(env._motion_tensors["clip_cdf"], motion_lib.frame_table()["clip_cdf"])
+
     def test_a_reset_by_mask_resets_only_the_masked_worlds(self, env):
         env.reset()
         for _ in range(3):
