@@ -17,11 +17,10 @@
 #                                                        one per quoted ARGS string, then its baselines -> $OUT
 #   bash scripts/device_jobs.sh main MINUTES TEXT [ARGS]   one train-text run alone on the GPU (what `make train-text`
 #                                                        runs, timed), then its baselines -> $OUT/main_run.tgz
-#   bash scripts/device_jobs.sh ab MINUTES [ARGS]        two llc jobs side by side on one GPU, same ARGS: RUN=/tmp/llcS on the
-#                                                        clips' smoothed root velocities, RUN=/tmp/llcD with --root-velocity
-#                                                        differences (the A/B of session 23's option), then both eval-llc
-#                                                        (EVAL=0: not; B_ARGS='...': the second run's own arguments
-#                                                        instead of --root-velocity differences; A_ARGS='...': the first's)
+#   bash scripts/device_jobs.sh ab MINUTES [ARGS]        two llc jobs side by side on one GPU, same ARGS, RUN=/tmp/llcS with
+#                                                        A_ARGS='...' and RUN=/tmp/llcD with B_ARGS='...' (each arm's own
+#                                                        arguments; B_ARGS must be set, '' for none: with --resume both
+#                                                        arms keep their own), then both eval-llc (EVAL=0: not)
 #   bash scripts/device_jobs.sh ab-carried MINUTES [ARGS]  the ab job resuming the run carried in .llc-run/ in both
 #                                                        arms (A_ARGS / B_ARGS: each arm's --set list, which replaces the
 #                                                        carried run's own: repeat what should stay)
@@ -129,11 +128,13 @@ shipped-then-llc)
   RUN=/tmp/llc05 bash "$0" eval-llc ;;
 ab)
   minutes=$1; shift
+  # session 34's resumed B arm got the old default (--root-velocity differences), was refused and did not train
+  : "${B_ARGS?ab: set B_ARGS, the second arm own arguments (empty for none, as on --resume)}"
   nvidia-smi --query-gpu=name --format=csv,noheader
   # shellcheck disable=SC2086
   RUN=/tmp/llcS SLIM=0 bash "$0" llc "$minutes" "$@" ${A_ARGS:-} &  # two runs' files would pass $OUT's 8: no slim checkpoints
   # shellcheck disable=SC2086
-  RUN=/tmp/llcD SLIM=0 bash "$0" llc "$minutes" "$@" ${B_ARGS:---root-velocity differences}
+  RUN=/tmp/llcD SLIM=0 bash "$0" llc "$minutes" "$@" ${B_ARGS}
   wait
   [ "${EVAL:-1}" = 0 ] && exit 0  # EVAL=0: train only (a later call resumes and evaluates)
   RUN=/tmp/llcS bash "$0" eval-llc > /tmp/llcS.eval.log 2>&1 &

@@ -9,7 +9,8 @@ first state — with the latent that produced it (``extras["disc_windows"]``,
 ``extras["latents"]``) and the motion window that latent was encoded from
 (``extras["latent_source"]``: clip, start frame). ``extras["disc_valid"]`` is False for windows
 that still contain the padding of a fresh episode; ``extras["episode_start_clip"]`` is the clip each
-world's episode started in (-1: the rest pose), for an episode that ended this step too. The style reward comes from ``reward_fn(windows, latents)``,
+world's episode started in (-1: the rest pose) and ``extras["episode_steps"]`` its steps so far, this one
+included, for an episode that ended this step too. The style reward comes from ``reward_fn(windows, latents)``,
 attached by the learner (zeros until then). With ``reference_rows`` attached (the learner's
 motion features), an episode started from a motion frame begins with that clip's preceding
 frames as its history, as CALM does, instead of copies of its first state: the first steps'
@@ -58,6 +59,7 @@ class LatentEnv(VecEnv):
         self.history = torch.zeros(n, disc_window, env.num_obs, device=self.device)
         self.history_len = torch.zeros(n, dtype=torch.long, device=self.device)
         self.start_clip = torch.full((n,), -1, dtype=torch.long, device=self.device)  # the clip each episode started in
+        self.episode_steps = torch.zeros(n, dtype=torch.long, device=self.device)  # control steps since the start
         self._restart(torch.arange(n, device=self.device))
 
     # ----------------------------------------------------------------------------- latents
@@ -84,6 +86,7 @@ class LatentEnv(VecEnv):
         copies of the reset state."""
         obs = self.env.obs_t[ids]
         self.start_clip[ids] = self.env.reset_clip_t[ids].long()
+        self.episode_steps[ids] = 0
         history = obs[:, None, :].expand(-1, self.disc_window, -1).clone()
         count = torch.zeros(ids.numel(), dtype=torch.long, device=self.device)
         if self.reference_rows is not None and ids.numel() > 0:
@@ -125,6 +128,8 @@ class LatentEnv(VecEnv):
         rewards = self.reward_fn(windows, z) if self.reward_fn is not None else torch.zeros(self.num_envs, device=self.device)
         self.latent_timer.sub_(1)
         start_clip = self.start_clip.clone()  # of the episodes this step was in (the ended ones' included)
+        self.episode_steps.add_(1)
+        steps = self.episode_steps.clone()
         done_ids = dones.nonzero(as_tuple=False).flatten()
         self._restart(done_ids)
         expired = ((self.latent_timer <= 0) & ~dones).nonzero(as_tuple=False).flatten()
@@ -134,5 +139,6 @@ class LatentEnv(VecEnv):
         extras["latent_source"] = source
         extras["disc_valid"] = valid
         extras["episode_start_clip"] = start_clip
+        extras["episode_steps"] = steps
         extras["log"]["/style_reward"] = rewards.mean()
         return self.get_observations(), rewards, dones, extras

@@ -178,7 +178,8 @@ class CALM(PPO):
         if self.start_mining is not None:
             ended = dones.to(self.device).bool()
             self.start_mining.record(extras["episode_start_clip"].to(self.device), ended,
-                                     ended & ~extras["time_outs"].to(self.device).bool())
+                                     ended & ~extras["time_outs"].to(self.device).bool(),
+                                     extras["episode_steps"].to(self.device), self._start_env.cfg.termination_min_steps)
         super().process_env_step(obs, rewards, dones, extras)
 
     # ----------------------------------------------------------------------------- training

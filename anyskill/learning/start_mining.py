@@ -11,7 +11,10 @@ once per update, so the rates follow the policy) and gives the start weights
 ``w`` the library's weights and ``r_c`` the clip's fall rate (shrunk towards ``prior_rate`` by
 ``prior_episodes`` pseudo-episodes, so a clip seen in few episodes is neither dropped nor flooded): a
 ``share`` of the starts go where the falls come from, the rest as before. Only the start states change;
-latents, D's real windows and E's windows keep the library's weights.
+latents, D's real windows and E's windows keep the library's weights. An episode that ended at the first
+step the fall rule is checked (``min_steps``) is not counted: its start state broke the rule (35% of
+``Low_Crawl``'s frames and 42% of the push-up's have the head under train-llc's 0.5 m), which says nothing
+of the policy, and counting it would send more starts there.
 """
 
 from __future__ import annotations
@@ -38,10 +41,14 @@ class FallWeightedStarts:
         self.episodes, self.falls = zeros.clone(), zeros.clone()  # decayed totals
         self._new_episodes, self._new_falls = zeros.clone(), zeros.clone()  # since the last update
 
-    def record(self, start_clip: torch.Tensor, ended: torch.Tensor, fell: torch.Tensor) -> None:
+    def record(self, start_clip: torch.Tensor, ended: torch.Tensor, fell: torch.Tensor,
+               steps: torch.Tensor | None = None, min_steps: int = 0) -> None:
         """Count the episodes that ``ended`` this step (N,) bool, by their ``start_clip`` (N,) (-1: not a motion
-        frame, skipped), and which of them ``fell``. On the device, no host sync."""
+        frame, skipped), and which of them ``fell``; with ``steps`` (N,), those that fell within ``min_steps``
+        steps are skipped. On the device, no host sync."""
         keep = ended & (start_clip >= 0)
+        if steps is not None:
+            keep = keep & ~(fell & (steps <= min_steps))
         clips = start_clip.clamp_min(0).long()
         self._new_episodes.index_add_(0, clips, keep.double())
         self._new_falls.index_add_(0, clips, (keep & fell).double())

@@ -511,6 +511,7 @@ class TestTinyTraining:
                 started = env.env.reset_clip_t.long().clone()  # each world's current episode's start clip
                 obs, rewards, dones, extras = env.step(alg.act(obs))
                 assert torch.equal(extras["episode_start_clip"], started)
+                assert (extras["episode_steps"][dones] == 2).all() and (extras["episode_steps"] <= 2).all()
                 ended.index_add_(0, started, dones.double())
                 alg.process_env_step(obs, rewards, dones, extras)
         assert ended.sum() == 8 and torch.equal(mining._new_episodes, ended) and mining._new_falls.sum() == 0
@@ -523,10 +524,13 @@ class TestTinyTraining:
         assert stats["start_fall_rate_max"] == pytest.approx(float(rates.max()))
         # a clip whose episodes fall gets more of the starts; the counts decay once per update
         mining.record(torch.tensor([0, 0, 1]), torch.tensor([True, True, True]), torch.tensor([True, True, False]))
+        # a fall at the first step the rule is checked is the start state's, not counted
+        mining.record(torch.tensor([1, 2]), torch.tensor([True, True]), torch.tensor([True, False]), torch.tensor([2, 2]), 2)
         mining.update()
         w = mining.weights()
         assert w[0] / base[0] > w[1] / base[1] and w[0] / base[0] > 1.0 and float(w.sum()) == pytest.approx(1.0)
-        torch.testing.assert_close(mining.episodes, 0.9 * ended + torch.tensor([2.0, 1.0, 0.0], dtype=torch.float64))
+        torch.testing.assert_close(mining.episodes, 0.9 * ended + torch.tensor([2.0, 1.0, 1.0], dtype=torch.float64))
+        torch.testing.assert_close(mining.falls, torch.tensor([2.0, 0.0, 0.0], dtype=torch.float64))
         saved = alg.save()  # the counts go into the checkpoint and come back with the start weights
         alg.start_mining.episodes.zero_()
         alg.start_mining.falls.zero_()
