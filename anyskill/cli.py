@@ -567,6 +567,17 @@ def _llc_fall_head_height(given: float | None, resumed: dict | None, where: Path
     return given
 
 
+def _llc_fall_rule_armed(given: str | None, resumed: dict | None) -> bool:
+    """train-llc's ``--fall-rule``: ``armed`` (a body's height counts once it has been above it in the episode)
+    or ``always``; not given, the resumed run's own (runs before session 34 recorded none: ``always``)."""
+    recorded = None if resumed is None else bool((resumed.get("env") or {}).get("fall_rule_armed", False))
+    if given is None:
+        return bool(recorded)
+    if recorded is not None and (given == "armed") != recorded:
+        print(f"note: --fall-rule {given} replaces the {'armed' if recorded else 'always'} rule this run was trained with")
+    return given == "armed"
+
+
 def _llc_motion_options(root_velocity: str | None, resumed: dict | None, where: Path | None = None) -> dict:
     """train-llc's MotionLib options: a resumed run (``resumed``: its config.json, read from ``where``) goes on
     with its own clips, and a ``--root-velocity`` other than its own is refused; a new run lifts the clips (the
@@ -618,7 +629,8 @@ def _cmd_train_llc(args) -> None:
     resumed = _resumed_run_config(saved) if args.resume else None  # the run's own settings, read once
     num_envs = _llc_num_envs(args.num_envs, device, resumed, saved)
     fall = _llc_fall_head_height(args.fall_head_height, resumed, saved)
-    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed, fall_head_height=fall)
+    env_cfg, latent_cfg, train_cfg = make_config(num_envs=num_envs, device=device, seed=args.seed, fall_head_height=fall,
+                                                 fall_rule_armed=_llc_fall_rule_armed(args.fall_rule, resumed))
     if args.save_interval:
         train_cfg["save_interval"] = args.save_interval
     if not args.resume:
@@ -828,6 +840,11 @@ def main(argv: list[str] | None = None) -> None:
                    help="[m] a world whose head is lower has fallen and is reset (default: 0.5, "
                         "anyskill.envs.DOWN_HEAD_HEIGHT, which also resets one lying on its side; 0.15 is the "
                         "rule the shipped LLC learned under, and it learned to lie down; a resumed run keeps its own)")
+    p.add_argument("--fall-rule", choices=("always", "armed"), default=None,
+                   help="'always' (the default): a body under its height is a fall from the episode's second step; "
+                        "'armed': only once that body has been above its height in the episode, so a start from a "
+                        "crawl frame (head under 0.5 m in 35%% of Low_Crawl's frames) is not ended at once; a resumed "
+                        "run keeps its own")
     p.add_argument("--root-velocity", choices=("data", "differences", "step"), default=None,  # motion.ROOT_VELOCITIES
                    help="the clips' root velocities, which the discriminator sees beside the simulator's: the data's "
                         "(smoothed over ~2 frames; the default, as the shipped LLC learned), central differences "

@@ -20,11 +20,13 @@ __all__ = ["make_config"]
 
 
 def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 0,
-                fall_head_height: float = FALL_HEAD_HEIGHT) -> tuple[EnvConfig, dict, dict]:  # fmt: skip
+                fall_head_height: float = FALL_HEAD_HEIGHT, fall_rule_armed: bool = False) -> tuple[EnvConfig, dict, dict]:  # fmt: skip
     """(env_cfg, latent_cfg, train_cfg) for ``num_envs`` worlds; ``fall_head_height``: the head height under
     which an episode ends as a fall (``anyskill.envs.DOWN_HEAD_HEIGHT``, 0.5 m, also ends a humanoid that
     lies on its side: at 0.15 m it collects style reward lying there, and the LLC learns to). ``train-llc``
-    trains with 0.5 m; the default here, the paper's 0.15 m, is the rule eval-llc measures falls by."""
+    trains with 0.5 m; the default here, the paper's 0.15 m, is the rule eval-llc measures falls by.
+    ``fall_rule_armed``: a body's height counts only once it has been above it in the episode
+    (``EnvConfig.fall_rule_armed``), so a start from a crawl frame under 0.5 m is not a fall at once."""
     env_cfg = EnvConfig(
         sim=SimConfig(num_worlds=num_envs, device=device),
         episode_length=300,
@@ -32,6 +34,7 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
         reference_init_prob=1.0,
         # falls: the head, torso or pelvis near the ground (crawling clips keep them above 0.15-0.25 m)
         min_body_height={"head": fall_head_height, "torso": 0.15, "pelvis": 0.1},
+        fall_rule_armed=fall_rule_armed,
         seed=seed,
     )
     latent_cfg = {"latent_dim": 64, "disc_window": 10, "latent_steps_min": 30, "latent_steps_max": 150, "seed": seed}

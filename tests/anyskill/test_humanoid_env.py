@@ -103,6 +103,26 @@ class TestStepping:
         np.testing.assert_allclose(obs["policy"][:, 0].numpy(), cfg.default_root_height, atol=1e-6)  # rest pose
         assert (extras["observations_before_reset"][:, 0] < cfg.default_root_height - 1e-3).all()  # sank while stepping
 
+    def test_an_armed_fall_rule_lets_a_crawl_start_go_on_that_the_plain_rule_ends(self, motion_lib):
+        """35% of Low_Crawl's frames have the head under 0.5 m: the plain rule ends those starts at the second
+        step, the armed one does not (same seed: the same starts)."""
+        crawl = torch.zeros(motion_lib.num_clips, dtype=torch.float64)
+        crawl[motion_lib.clip_names.index("h_t_Low_Crawl.npz")] = 1.0
+        ended = {}
+        for armed in (False, True):
+            cfg = EnvConfig(sim=SimConfig(num_worlds=16, device="cpu"), min_body_height={"head": 0.5}, fall_rule_armed=armed)
+            env = HumanoidEnv(cfg, motion_lib=motion_lib)
+            env.set_start_weights(crawl)
+            env.reset()
+            low = env.head_height_t < 0.47  # well under: a start at 0.48-0.5 m rises above 0.5 m in a step
+            for _ in range(2):
+                env.step(torch.zeros(16, env.num_actions))
+            ended[armed] = env.terminated_t.clone()
+            if armed:
+                assert (wp.to_torch(env.fall_armed)[env.head_height_t > 0.5, env.head_index]).all()
+        assert 0 < low.sum() < 16
+        assert ended[False][low].all() and not ended[True][low].any()
+
     def test_a_diverged_world_is_reset_and_counted_not_fatal(self, env):
         env.reset()
         before = env.divergence_total()

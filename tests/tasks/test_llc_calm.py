@@ -57,6 +57,23 @@ def test_train_llc_falls_at_half_a_metre_unless_told_and_a_resumed_run_keeps_its
         _llc_fall_head_height(None, _resumed_run_config(config), config)
 
 
+def test_train_llc_fall_rule_is_always_unless_told_and_a_resumed_run_keeps_its_own(tmp_path, capsys):
+    import json
+
+    from anyskill.cli import _llc_fall_rule_armed, _resumed_run_config
+    from anyskill.tasks.llc_calm import make_config
+
+    assert _llc_fall_rule_armed(None, None) is False and _llc_fall_rule_armed("armed", None) is True
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"env": {"min_body_height": {"head": 0.5}}}))  # a run from before the option
+    assert _llc_fall_rule_armed(None, _resumed_run_config(config)) is False
+    config.write_text(json.dumps({"env": {"fall_rule_armed": True}}))
+    assert _llc_fall_rule_armed(None, _resumed_run_config(config)) is True
+    assert _llc_fall_rule_armed("always", _resumed_run_config(config)) is False
+    assert "replaces the armed rule" in capsys.readouterr().out
+    assert make_config(fall_rule_armed=True)[0].fall_rule_armed and not make_config()[0].fall_rule_armed
+
+
 def test_train_llc_resumed_run_keeps_its_world_count_on_the_same_kind_of_device(tmp_path, capsys):
     import json
 
