@@ -80,12 +80,13 @@ def disarm_reset_worlds(reset_mask: wp.array[wp.bool], armed: wp.array2d[wp.bool
 def launch_termination(
     body_pos, body_min_height, joint_q, joint_qd, *, max_episode_length: int, min_steps: int,
     max_joint_speed: float, max_root_distance: float, episode_length, terminated, truncated, diverged,
-    divergence_count, armed=None, device=None,
+    divergence_count, armed=None, arm: bool | None = None, device=None,
 ) -> None:
     """Evaluate termination for all worlds; body_pos (num_worlds, num_bodies) in canonical order. ``armed``
-    (num_worlds, num_bodies) bool: the armed rule (module docstring); None: every threshold counts."""
+    (num_worlds, num_bodies) bool: the armed rule's state (module docstring), used where ``arm`` (default: an
+    ``armed`` given); else every threshold counts. Inside a CUDA graph pass an array either way (none is made here)."""
     device = device or body_pos.device
-    arm = armed is not None
+    arm = armed is not None if arm is None else arm
     if armed is None:
         armed = wp.zeros((1, 1), dtype=wp.bool, device=device)  # not read
     wp.launch(

@@ -145,8 +145,9 @@ class HumanoidEnv(VecEnv):
         self.truncated = wp.zeros(n, dtype=wp.bool, device=dev)
         self.diverged = wp.zeros(n, dtype=wp.bool, device=dev)
         self.divergence_count = wp.zeros(1, dtype=wp.int32, device=dev)
-        # per world and body: above its min height at some step of this episode (EnvConfig.fall_rule_armed)
-        self.fall_armed = wp.zeros((n, b), dtype=wp.bool, device=dev) if self.cfg.fall_rule_armed else None
+        # per world and body: above its min height at some step of this episode (EnvConfig.fall_rule_armed; else
+        # a placeholder, so that the captured step allocates nothing)
+        self.fall_armed = wp.zeros((n, b) if self.cfg.fall_rule_armed else (1, 1), dtype=wp.bool, device=dev)
         self.obs_before_reset = wp.zeros((n, self.num_obs), dtype=wp.float32, device=dev)
         self.force_reset = wp.zeros(n, dtype=wp.bool, device=dev)
         self.reset_mask = wp.zeros(n, dtype=wp.bool, device=dev)
@@ -253,7 +254,7 @@ class HumanoidEnv(VecEnv):
             max_episode_length=c.episode_length, min_steps=c.termination_min_steps, max_joint_speed=c.max_joint_speed,
             max_root_distance=c.max_root_distance, episode_length=self._episode_length, terminated=self.terminated,
             truncated=self.truncated, diverged=self.diverged, divergence_count=self.divergence_count,
-            armed=self.fall_armed,
+            armed=self.fall_armed, arm=c.fall_rule_armed,
         )
         wp.copy(self.obs_before_reset, self.obs)
         self._reset_finished(use_done_flags=True)
@@ -272,7 +273,7 @@ class HumanoidEnv(VecEnv):
             device=self.wp_device,
         )
         wp.launch(resets.advance_counter, dim=1, inputs=[self.reset_counter], device=self.wp_device)
-        if self.fall_armed is not None:
+        if self.cfg.fall_rule_armed:
             wp.launch(termination.disarm_reset_worlds, dim=self.fall_armed.shape, inputs=[self.reset_mask, self.fall_armed],
                       device=self.wp_device)
         if self.step_root_velocity:
@@ -337,7 +338,7 @@ class HumanoidEnv(VecEnv):
         values = [getattr(state, f).to(self.device, torch.float32) for f in fields]
         self.sim.set_joint_state(world_ids.to(self.device), *values)
         wp.to_torch(self.root_velocity_from_step)[world_ids.to(self.device)] = False  # the given velocities
-        if self.fall_armed is not None:
+        if self.cfg.fall_rule_armed:
             wp.to_torch(self.fall_armed)[world_ids.to(self.device)] = False
         self.episode_length_buf[world_ids] = 0
         self._refresh_observations()
