@@ -58,8 +58,6 @@ class LatentEnv(VecEnv):
         self.latent_source = torch.full((n, 2), -1, dtype=torch.long, device=self.device)  # (clip, start); -1: none
         self.history = torch.zeros(n, disc_window, env.num_obs, device=self.device)
         self.history_len = torch.zeros(n, dtype=torch.long, device=self.device)
-        self.start_clip = torch.full((n,), -1, dtype=torch.long, device=self.device)  # the clip each episode started in
-        self.episode_steps = torch.zeros(n, dtype=torch.long, device=self.device)  # control steps since the start
         self._restart(torch.arange(n, device=self.device))
 
     # ----------------------------------------------------------------------------- latents
@@ -85,8 +83,6 @@ class LatentEnv(VecEnv):
         preceding frames for a reference start (with ``reference_rows``), else (and before a clip's start)
         copies of the reset state."""
         obs = self.env.obs_t[ids]
-        self.start_clip[ids] = self.env.reset_clip_t[ids].long()
-        self.episode_steps[ids] = 0
         history = obs[:, None, :].expand(-1, self.disc_window, -1).clone()
         count = torch.zeros(ids.numel(), dtype=torch.long, device=self.device)
         if self.reference_rows is not None and ids.numel() > 0:
@@ -119,6 +115,8 @@ class LatentEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         z, source = self.latents.clone(), self.latent_source.clone()
+        # the episodes this step is in (the env overwrites both for the worlds it resets)
+        start_clip, steps = self.env.reset_clip_t.long(), self.env.episode_length_buf.long() + 1
         _, _, dones, extras = self.env.step(actions)
         reached = extras["observations_before_reset"]
         windows = torch.cat([self.history[:, 1:], reached[:, None]], dim=1)
@@ -127,9 +125,6 @@ class LatentEnv(VecEnv):
         self.history.copy_(windows)
         rewards = self.reward_fn(windows, z) if self.reward_fn is not None else torch.zeros(self.num_envs, device=self.device)
         self.latent_timer.sub_(1)
-        start_clip = self.start_clip.clone()  # of the episodes this step was in (the ended ones' included)
-        self.episode_steps.add_(1)
-        steps = self.episode_steps.clone()
         done_ids = dones.nonzero(as_tuple=False).flatten()
         self._restart(done_ids)
         expired = ((self.latent_timer <= 0) & ~dones).nonzero(as_tuple=False).flatten()
