@@ -39,7 +39,8 @@ OUT ?= runs/motions/$(CLIP)$(if $(SIM),_sim).gif
 view-motion: $(STAMP)
 	$(PY) -m anyskill.cli view-motion $(CLIP) --out $(OUT) $(if $(SIM),--sim)
 
-# CALM low-level controller: GPU defaults (4096 worlds per GPU); LLC_ARGS="--resume" continues runs/llc.
+# CALM low-level controller: GPU defaults (16,384 worlds per GPU; LLC_ARGS="--num-envs 4096" on smaller GPUs);
+# LLC_ARGS="--resume" continues runs/llc.
 # GPUS=N runs one process per GPU with torchrun (rsl-rl's multi-GPU path; NVLink multicast off).
 LLC_ARGS ?=
 GPUS ?= 1

@@ -578,6 +578,17 @@ def _llc_fall_rule_armed(given: str | None, resumed: dict | None) -> bool:
     return given == "armed"
 
 
+def _llc_recorded_algorithm(train_cfg: dict, resumed: dict | None) -> None:
+    """A resumed run goes on with its own algorithm settings: each key of ``train_cfg["algorithm"]`` that the run's
+    config.json recorded takes the recorded value (a default changed since, such as session 35's minibatches and D
+    updates, does not change a run in progress); keys added since keep their defaults. ``--set`` applies after."""
+    recorded = ((resumed or {}).get("train") or {}).get("algorithm") or {}
+    algorithm = train_cfg["algorithm"]
+    for key, value in recorded.items():
+        if key in algorithm and algorithm[key] != value:
+            algorithm[key] = value
+
+
 def _llc_motion_options(root_velocity: str | None, resumed: dict | None, where: Path | None = None) -> dict:
     """train-llc's MotionLib options: a resumed run (``resumed``: its config.json, read from ``where``) goes on
     with its own clips, and a ``--root-velocity`` other than its own is refused; a new run lifts the clips (the
@@ -594,8 +605,8 @@ def _llc_motion_options(root_velocity: str | None, resumed: dict | None, where: 
 def _llc_num_envs(given: int | None, device: str, resumed: dict | None, where: Path | None = None) -> int:
     """train-llc's world count: ``given``, else the resumed run's own (``resumed``: its config.json, read from
     ``where``) where it ran on the same kind of device (a GPU run resumed on the CPU takes the CPU's default),
-    else 4096 on a GPU and 16 on the CPU."""
-    default = 4096 if device.startswith("cuda") else 16
+    else 16,384 on a GPU (4096 until session 35; smaller GPUs: --num-envs 4096) and 16 on the CPU."""
+    default = 16384 if device.startswith("cuda") else 16
     recorded = None
     if resumed is not None:
         try:
@@ -638,6 +649,7 @@ def _cmd_train_llc(args) -> None:
     overrides = args.set
     if resumed is not None and overrides is None:  # a resumed run keeps its --set
         overrides = resumed.get("train", {}).get("overrides")
+    _llc_recorded_algorithm(train_cfg, resumed)
     train_cfg["overrides"] = apply_overrides(train_cfg, overrides or [])
     motion_lib = MotionLib(device=device, **_llc_motion_options(args.root_velocity, resumed, saved))
     runner = train_llc(env_cfg, latent_cfg, train_cfg, run_dir, iterations=args.iterations, motion_lib=motion_lib,
@@ -826,7 +838,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("train-llc", help="train the CALM low-level controller (rsl-rl PPO + encoder + discriminator)")
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda if present)")
     p.add_argument("--num-envs", type=int, default=None,
-                   help="worlds (default: 4096 on GPU, 16 on CPU; a resumed run keeps its own on the same kind of device)")
+                   help="worlds (default: 16384 on GPU, 16 on CPU; a resumed run keeps its own on the same kind of device)")
     p.add_argument("--iterations", type=int, default=1000)
     p.add_argument("--run-dir", default="runs/llc")
     p.add_argument("--resume", action="store_true", help="continue from the newest model_*.pt in --run-dir")

@@ -6,7 +6,9 @@
 #                                                        (SLIM=0: not): cat the parts into .llc-run/model_N.pt beside
 #                                                        the run's config.json
 #   bash scripts/device_jobs.sh llc-carried MINUTES [ARGS]  resume the run carried in .llc-run/ (a slim checkpoint and the
-#                                                        run's config.json, from an earlier session's llc job) in $RUN
+#                                                        run's config.json, from an earlier session's llc job) in $RUN;
+#                                                        CARRY=DIR first fills .llc-run/ from a committed folder of
+#                                                        parts (models/carry/*: config.json, model_N.pt.part.aa, ...)
 #   bash scripts/device_jobs.sh eval-llc                 eval-llc of the newest $RUN checkpoint -> $OUT
 #   bash scripts/device_jobs.sh shipped-then-llc MINUTES  eval-llc of the shipped LLC (CPU vs GPU physics: docs/gpu.md),
 #                                                        then the fine-tune of it under the 0.5 m fall rule (llc job,
@@ -38,6 +40,12 @@ source /tmp/anyskill-env.sh
 for d in /tmp/minilm "$PWD/.dev-minilm"; do [ -f "$d/model.safetensors" ] && export ANYSKILL_MINILM_DIR=$d && break; done
 quiet() { grep -v "^Module \|took .* ms" ; }
 tails() { for f in "$1"/*.log; do quiet < "$f" | grep -v "^ \|####\|----" | tail -40 > "$f.tail"; done; }  # log ends, trimmed
+carry_in() {  # CARRY=DIR: .llc-run/ from a committed run folder of slim-checkpoint parts (split -b 15M)
+  [ -n "${CARRY:-}" ] || return 0
+  [ -f "$CARRY/config.json" ] && ls "$CARRY"/model_*.pt.part.aa > /dev/null || { echo "CARRY=$CARRY: no config.json and model_N.pt.part.aa"; exit 2; }
+  mkdir -p .llc-run && cp "$CARRY/config.json" .llc-run/
+  for p in "$CARRY"/model_*.pt.part.aa; do cat "${p%.aa}".* > ".llc-run/$(basename "${p%.part.aa}")"; done
+}
 job=$1; shift
 RUN=${RUN:-/tmp/llc}; name=$(basename "$RUN")
 case $job in
@@ -54,6 +62,7 @@ llc)
   tar czf "$OUT/${name}_logs.tgz" -C "$RUN" --exclude='*.pt' . ;;
 llc-carried)
   minutes=$1; shift
+  carry_in
   [ -f .llc-run/config.json ] && ls .llc-run/model_*.pt > /dev/null || { echo "llc-carried: no .llc-run/config.json and model_*.pt"; exit 2; }
   mkdir -p "$RUN" && cp -n .llc-run/* "$RUN/"
   bash "$0" llc "$minutes" --resume "$@" ;;
@@ -142,6 +151,7 @@ ab)
   wait
   tail -12 /tmp/llcS.eval.log /tmp/llcD.eval.log ;;
 ab-carried)
+  carry_in
   [ -f .llc-run/config.json ] && ls .llc-run/model_*.pt > /dev/null || { echo "ab-carried: no .llc-run/config.json and model_*.pt"; exit 2; }
   : "${B_ARGS:?ab-carried: set B_ARGS (the --set list of the second arm)}"
   for r in /tmp/llcS /tmp/llcD; do mkdir -p "$r" && cp -n .llc-run/* "$r/" && chmod u+w "$r"/*; done

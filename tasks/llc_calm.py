@@ -5,8 +5,10 @@ that ``anyskill train-llc`` uses. Hyper-parameters start from CALM's table (gamm
 GAE 0.95, clip 0.2, lr 2e-5, fixed action std exp(-2.9), D's logit regulariser 0.01 and weight
 decay 1e-4, style reward scale 2); changes for our scale are noted. The first 3-minute GPU run
 used a discriminator learning rate of 1e-4 without the two regularisers and style scale 1,
-and D overpowered the policy (accuracy on policy windows 0.998). ``anyskill train-llc --set
-KEY=VALUE`` changes one of these for a run (``anyskill.overrides``).
+and D overpowered the policy (accuracy on policy windows 0.998). Since session 35 the defaults are the recipe that
+trained an LLC from scratch there (16,384 worlds on a GPU, 8 minibatches, 2 D updates per iteration; before: 4096,
+4 and 8). The fixed action std stays CALM's: from scratch at 0.02 the policy never learned to stand. ``anyskill
+train-llc --set KEY=VALUE`` changes one of these for a run (``anyskill.overrides``).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
         "algorithm": {
             "class_name": "anyskill.learning.calm:CALM",
             "num_learning_epochs": 5,
-            "num_mini_batches": 4,
+            "num_mini_batches": 8,  # 65k samples per Adam step at train-llc's 16,384 worlds (session 33's recipe)
             "clip_param": 0.2,
             "gamma": 0.99,
             "lam": 0.95,
@@ -69,7 +71,7 @@ def make_config(*, num_envs: int = 4096, device: str | None = None, seed: int = 
             "alignment_weight": 0.1,
             "uniformity_weight": 0.05,
             "discriminator_batch_size": 4096,
-            "discriminator_updates": 8,
+            "discriminator_updates": 2,  # D steps per iteration: 8 until session 35 (a fresh D passes 0.99 on policy windows either way)
             "policy_window_buffer": 65536,
             "style_reward_scale": 2.0,  # CALM's disc_reward_scale
             "policy_warmup_updates": 0,  # > 0: the first updates train critic, D and E only (for --init-from runs)

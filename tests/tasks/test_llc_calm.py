@@ -79,14 +79,34 @@ def test_train_llc_resumed_run_keeps_its_world_count_on_the_same_kind_of_device(
 
     from anyskill.cli import _llc_num_envs, _resumed_run_config
 
-    assert _llc_num_envs(None, "cuda:0", None) == 4096 and _llc_num_envs(None, "cpu", None) == 16
+    assert _llc_num_envs(None, "cuda:0", None) == 16384 and _llc_num_envs(None, "cpu", None) == 16
     config = tmp_path / "config.json"
-    config.write_text(json.dumps({"env": {"sim": {"num_worlds": 16384, "device": "cuda:0"}}}))
+    config.write_text(json.dumps({"env": {"sim": {"num_worlds": 8192, "device": "cuda:0"}}}))
     resumed = _resumed_run_config(config)
-    assert _llc_num_envs(None, "cuda:0", resumed, config) == 16384  # went on at 4096 before session 33
+    assert _llc_num_envs(None, "cuda:0", resumed, config) == 8192  # went on at the default before session 33
     assert _llc_num_envs(None, "cpu", resumed, config) == 16  # a GPU run's count is not the CPU's
-    assert _llc_num_envs(8192, "cuda:0", resumed, config) == 8192
-    assert "replaces the 16384 worlds" in capsys.readouterr().out
+    assert _llc_num_envs(4096, "cuda:0", resumed, config) == 4096
+    assert "replaces the 8192 worlds" in capsys.readouterr().out
     config.write_text(json.dumps({"env": {"min_body_height": {"head": 0.5}}}))
     with pytest.raises(SystemExit, match="num_worlds"):
         _llc_num_envs(None, "cuda:0", _resumed_run_config(config), config)
+
+
+def test_train_llc_resumed_run_keeps_its_own_algorithm_settings():
+    """Session 35 changed the defaults (8 minibatches, 2 D updates): a run started before goes on with 4 and 8,
+    keys it never recorded take today's defaults, and a --set given on the resume still wins."""
+    from anyskill.cli import _llc_recorded_algorithm
+    from anyskill.overrides import apply_overrides
+
+    _, _, train_cfg = make_config(num_envs=16, device="cpu")
+    assert train_cfg["algorithm"]["num_mini_batches"] == 8 and train_cfg["algorithm"]["discriminator_updates"] == 2
+    resumed = {"train": {"algorithm": {"num_mini_batches": 4, "discriminator_updates": 8, "removed_since": 1.0}}}
+    _llc_recorded_algorithm(train_cfg, resumed)
+    algorithm = train_cfg["algorithm"]
+    assert algorithm["num_mini_batches"] == 4 and algorithm["discriminator_updates"] == 8
+    assert "removed_since" not in algorithm and algorithm["hard_start_share"] == 0.0  # not recorded: the default
+    apply_overrides(train_cfg, ["algorithm.discriminator_updates=3"])
+    assert algorithm["discriminator_updates"] == 3
+    _, _, fresh = make_config(num_envs=16, device="cpu")
+    _llc_recorded_algorithm(fresh, None)  # a new run: the defaults
+    assert fresh["algorithm"]["num_mini_batches"] == 8
