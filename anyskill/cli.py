@@ -149,7 +149,7 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
-               "init": args.init, "select_every": args.select_every, "num_envs": env.num_envs,
+               "init": args.init, "screen_steps": args.screen_steps, "select_every": args.select_every, "num_envs": env.num_envs,
                "fall_head_height": args.fall_head_height,
                **_scorer_reading(env.scorer, env.text)}
     if not args.resume:  # a resumed run keeps the record of how it began
@@ -163,7 +163,7 @@ def _cmd_train_text(args) -> None:
                   f"add SCENE={named} (--scene {named}) for one beside the humanoid")
     _print_scorer_reading(run_cfg)
     budget = _seconds(args.max_minutes)
-    init_latent, screening = (None, None) if args.resume else choose_initial_latent(env, args.init)  # resumed: weights loaded
+    init_latent, screening = (None, None) if args.resume else choose_initial_latent(env, args.init, args.screen_steps)  # resumed: weights loaded
     if screening is not None:
         if budget is not None:  # --max-minutes covers the screening too
             budget = max(1.0, budget - screening["seconds"])
@@ -314,12 +314,23 @@ def _add_compile_arg(p) -> None:
                         "fused kernels per step (compiles on the first step; results match the eager path to rounding)")
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (``--screen-steps 0`` is refused by name, not deep in the screening)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def _add_init_arg(p) -> None:
-    """``--init`` of train-text and bench-text (the choices are ``train_text.INIT_MODES``)."""
+    """``--init`` and ``--screen-steps`` of train-text and bench-text (the choices are ``train_text.INIT_MODES``)."""
     p.add_argument("--init", default="best-clip", choices=("best-clip", "spread"),
-                   help="where the HLC's mean latent starts: at the clip latent that a 20-step screening of every "
+                   help="where the HLC's mean latent starts: at the clip latent that a screening of every "
                         "clip scores highest for the text (default), or near 0, so the first latents spread over "
                         "the sphere (the paper's / ASE's start)")
+    p.add_argument("--screen-steps", type=_positive_int, default=20,
+                   help="HLC steps each clip latent is held for in the best-clip screening (default 20, 3.3 s; "
+                        "60 is a whole 300-step episode, the measure the scores use)")
 
 
 def _add_fall_arg(p) -> None:
@@ -420,7 +431,7 @@ def _cmd_bench_text(args) -> None:
         results.append(bench_text(args.text, llc=args.llc, scorer=args.scorer, clip_checkpoint=args.clip_checkpoint,
                                   num_envs=args.num_envs, iterations=args.iterations,
                                   max_seconds=_seconds(args.max_minutes), projection=projection,
-                                  projection_warmup=warmup, device=args.device, init=args.init,
+                                  projection_warmup=warmup, device=args.device, init=args.init, screen_steps=args.screen_steps,
                                   compile_scorer=args.compile_scorer))
         print(json.dumps(results[-1]), flush=True)
     out = {"benchmark": "text", "results": results}

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from ..envs import HLCConfig
 
 __all__ = ["DEFAULT_LLC", "START_MODES", "INIT_MODES", "build_text_env", "hlc_config", "make_hlc_train_cfg",
-           "scale_actor_mean_init", "init_actor_at_latent", "screen_clip_latents", "choose_initial_latent", "default_projection_warmup",
+           "scale_actor_mean_init", "init_actor_at_latent", "screen_clip_latents", "SCREEN_HLC_STEPS", "choose_initial_latent", "default_projection_warmup",
            "train_text", "run_text_episode", "text_baselines", "evaluate_text_policy"]
 
 DEFAULT_LLC = "models/llc_default.pt"
@@ -237,17 +237,23 @@ def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict
             "top": [{"clip": name(int(i)), "score": round(float(scores[i]), 3)} for i in ranked[:5]]}
 
 
-def choose_initial_latent(env, init: str) -> tuple[torch.Tensor | None, dict | None]:
+SCREEN_HLC_STEPS = 20
+"""HLC steps (3.3 s at 6 Hz) each clip latent is held for in the ``best-clip`` screening."""
+
+
+def choose_initial_latent(env, init: str, screen_steps: int = SCREEN_HLC_STEPS) -> tuple[torch.Tensor | None, dict | None]:
     """(initial latent or None, the screening's record with its ``seconds`` or None) for ``init``
-    (:data:`INIT_MODES`)."""
+    (:data:`INIT_MODES`); ``screen_steps``: the screening's HLC steps per clip (:func:`screen_clip_latents`)."""
     import time
 
     if init not in INIT_MODES:
         raise ValueError(f"init must be one of {INIT_MODES}, got {init!r}")
+    if screen_steps < 1:
+        raise ValueError(f"screen_steps must be >= 1, got {screen_steps}")
     if init == "spread":
         return None, None
     start = time.time()
-    screening = screen_clip_latents(env)
+    screening = screen_clip_latents(env, hlc_steps=screen_steps)
     screening["seconds"] = round(time.time() - start, 1)
     return screening.pop("best_latent"), screening
 

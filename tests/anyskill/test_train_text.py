@@ -346,6 +346,17 @@ def test_screening_finds_the_clip_latent_the_scorer_prefers(worlds):
     assert {tuple(row.tolist()) for z in llc.seen for row in z} == first_latents  # only the clips' first latents
 
 
+def test_a_screening_of_no_steps_is_refused_by_name(capsys):
+    from anyskill.cli import main
+    from anyskill.learning.train_text import choose_initial_latent
+
+    with pytest.raises(ValueError, match="screen_steps"):
+        choose_initial_latent(None, "best-clip", 0)  # refused before the env is touched
+    with pytest.raises(SystemExit):
+        main(["train-text", "raise both arms", "--device", "cpu", "--screen-steps", "0"])
+    assert "--screen-steps: must be >= 1" in capsys.readouterr().err
+
+
 def test_an_initial_latent_is_where_the_policy_mean_starts():
     from anyskill.learning.runner import AtomicRunner
     from anyskill.learning.train_text import init_actor_at_latent, scale_actor_mean_init
@@ -423,11 +434,11 @@ class TestCommand:
         out = tmp_path / "text"
         main(["train-text", "raise both arms", "--device", "cpu", "--llc", str(llc), "--scorer", "offline",
               "--num-envs", "2", "--iterations", "2", "--run-dir", str(out), "--projection", "--projection-warmup", "1",
-              "--projection-check-every", "2", "--select-every", "0"])  # the default --init best-clip screens the two clips first
+              "--projection-check-every", "2", "--select-every", "0", "--screen-steps", "3"])  # the default --init best-clip screens the two clips first
         screening = json.loads((out / "latent_screening.json").read_text())
-        assert screening["best_clip"] in motions.clip_names and len(screening["top"]) == 2
+        assert screening["best_clip"] in motions.clip_names and len(screening["top"]) == 2 and screening["hlc_steps"] == 3
         run = json.loads((out / "text_run.json").read_text())
-        assert run["init"] == "best-clip" and run["scorer_grounding"] > 0.4
+        assert run["init"] == "best-clip" and run["screen_steps"] == 3 and run["scorer_grounding"] > 0.4
         assert run["scorer_reading"][0][0] == "raising both arms above the head"
         scores = json.loads((out / "scores.json").read_text())
         assert scores["text"] == "raise both arms" and "offline" in scores["scorer"]
