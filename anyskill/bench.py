@@ -297,7 +297,7 @@ def seconds_to_plateau(history: list[tuple[float, int, float]], *, fraction: flo
 def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", clip_checkpoint: str | None = None,
                num_envs: int | None = None, iterations: int = 300, max_seconds: float | None = None,
                projection: bool = False, projection_warmup: int | None = None, device: str | None = None,
-               run_dir=None, init: str = "best-clip", compile_scorer: bool = False, screen_steps: int = 20) -> dict:
+               run_dir=None, init: str = "best-clip", compile_scorer: bool = False, screen_steps: int | None = None) -> dict:
     """One train-text run timed: HLC and LLC steps/s over training (updates included) and the wall
     time to the similarity plateau (``seconds_to_plateau``; ``screening_seconds`` of ``init``'s clip
     screening come before it, as in train-text); with ``projection``, ``projection_warmup`` iterations
@@ -307,14 +307,14 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
     warm-up does is an error: its numbers would be the real scorer's."""
     import tempfile
 
-    from .learning.train_text import (build_text_env, choose_initial_latent, default_projection_warmup,
-                                      make_hlc_train_cfg, train_text)
+    from .learning.train_text import (SCREEN_HLC_STEPS, build_text_env, choose_initial_latent,
+                                      default_projection_warmup, make_hlc_train_cfg, train_text)
 
     env, _, scorer_name, _ = build_text_env(text, llc=llc, scorer_kind=scorer, clip_checkpoint=clip_checkpoint,
                                             reward="cosine", early_termination=True, num_envs=num_envs, device=device,
                                             compile_scorer=compile_scorer)
     cfg = make_hlc_train_cfg()
-    z0, screening = choose_initial_latent(env, init, screen_steps)
+    z0, screening = choose_initial_latent(env, init, SCREEN_HLC_STEPS if screen_steps is None else screen_steps)
     warmup = (projection_warmup or default_projection_warmup(iterations)) if projection else None
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = Path(run_dir or tmp)

@@ -596,7 +596,7 @@ def _llc_recorded_algorithm(train_cfg: dict, resumed: dict | None) -> None:
     recorded = ((resumed or {}).get("train") or {}).get("algorithm") or {}
     algorithm = train_cfg["algorithm"]
     for key, value in recorded.items():
-        if key in algorithm and algorithm[key] != value:
+        if key in algorithm:
             algorithm[key] = value
 
 

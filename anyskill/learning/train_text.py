@@ -210,8 +210,12 @@ SCREENING_STARTS = 200_000
 reported scores' starts, offset 0, nor the selection's)."""
 
 
+SCREEN_HLC_STEPS = 20
+"""HLC steps (3.3 s at 6 Hz) each clip latent is held for in the ``best-clip`` screening."""
+
+
 @torch.no_grad()
-def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict:
+def screen_clip_latents(env, hlc_steps: int = SCREEN_HLC_STEPS, progress: bool = True) -> dict:
     """Score every clip's first LLC latent for the env's text: world w holds clip w mod K's latent
     for ``hlc_steps`` HLC steps (several starts per clip when there are more worlds than clips;
     batches of worlds when fewer); a clip's score is its worlds' mean of 100 x similarity with the
@@ -235,10 +239,6 @@ def screen_clip_latents(env, hlc_steps: int = 20, progress: bool = True) -> dict
     return {"best_latent": env.llc_latents[firsts[best]].clone(), "best_clip": name(best),
             "best_score": round(float(scores[best]), 3), "hlc_steps": hlc_steps, "starts_per_clip": reps,
             "top": [{"clip": name(int(i)), "score": round(float(scores[i]), 3)} for i in ranked[:5]]}
-
-
-SCREEN_HLC_STEPS = 20
-"""HLC steps (3.3 s at 6 Hz) each clip latent is held for in the ``best-clip`` screening."""
 
 
 def choose_initial_latent(env, init: str, screen_steps: int = SCREEN_HLC_STEPS) -> tuple[torch.Tensor | None, dict | None]:
