@@ -297,7 +297,8 @@ def seconds_to_plateau(history: list[tuple[float, int, float]], *, fraction: flo
 def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", clip_checkpoint: str | None = None,
                num_envs: int | None = None, iterations: int = 300, max_seconds: float | None = None,
                projection: bool = False, projection_warmup: int | None = None, device: str | None = None,
-               run_dir=None, init: str = "best-clip", compile_scorer: bool = False, screen_steps: int | None = None) -> dict:
+               run_dir=None, init: str = "best-clip", compile_scorer: bool = False, screen_steps: int | None = None,
+               screen_starts: int = 1) -> dict:
     """One train-text run timed: HLC and LLC steps/s over training (updates included) and the wall
     time to the similarity plateau (``seconds_to_plateau``; ``screening_seconds`` of ``init``'s clip
     screening come before it, as in train-text); with ``projection``, ``projection_warmup`` iterations
@@ -314,7 +315,8 @@ def bench_text(text: str, *, llc: str | None = None, scorer: str = "offline", cl
                                             reward="cosine", early_termination=True, num_envs=num_envs, device=device,
                                             compile_scorer=compile_scorer)
     cfg = make_hlc_train_cfg()
-    z0, screening = choose_initial_latent(env, init, SCREEN_HLC_STEPS if screen_steps is None else screen_steps)
+    z0, screening = choose_initial_latent(env, init, SCREEN_HLC_STEPS if screen_steps is None else screen_steps,
+                                          screen_starts)
     warmup = (projection_warmup or default_projection_warmup(iterations)) if projection else None
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = Path(run_dir or tmp)

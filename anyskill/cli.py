@@ -149,7 +149,8 @@ def _cmd_train_text(args) -> None:
                "reward": args.reward, "early_termination": not args.no_early_termination, "projection": args.projection,
                "overrides": overrides, "start": args.start, **{k: getattr(env.cfg_hlc, k) for k in _HLC_ARGS},
                "original_text": original, "scene": env.scene_object.scene.to_dict() if env.scene_object else None,
-               "init": args.init, "screen_steps": args.screen_steps, "select_every": args.select_every, "num_envs": env.num_envs,
+               "init": args.init, "screen_steps": args.screen_steps, "screen_starts": args.screen_starts,
+               "select_every": args.select_every, "num_envs": env.num_envs,
                "fall_head_height": args.fall_head_height,
                **_scorer_reading(env.scorer, env.text)}
     if not args.resume:  # a resumed run keeps the record of how it began
@@ -163,7 +164,9 @@ def _cmd_train_text(args) -> None:
                   f"add SCENE={named} (--scene {named}) for one beside the humanoid")
     _print_scorer_reading(run_cfg)
     budget = _seconds(args.max_minutes)
-    init_latent, screening = (None, None) if args.resume else choose_initial_latent(env, args.init, args.screen_steps)  # resumed: weights loaded
+    init_latent, screening = (None, None)  # resumed: the weights are loaded
+    if not args.resume:
+        init_latent, screening = choose_initial_latent(env, args.init, args.screen_steps, args.screen_starts)
     if screening is not None:
         if budget is not None:  # --max-minutes covers the screening too
             budget = max(1.0, budget - screening["seconds"])
@@ -323,7 +326,8 @@ def _positive_int(text: str) -> int:
 
 
 def _add_init_arg(p) -> None:
-    """``--init`` and ``--screen-steps`` of train-text and bench-text (the choices are ``train_text.INIT_MODES``)."""
+    """``--init``, ``--screen-steps`` and ``--screen-starts`` of train-text and bench-text (the choices are
+    ``train_text.INIT_MODES``)."""
     p.add_argument("--init", default="best-clip", choices=("best-clip", "spread"),
                    help="where the HLC's mean latent starts: at the clip latent that a screening of every "
                         "clip scores highest for the text (default), or near 0, so the first latents spread over "
@@ -331,6 +335,9 @@ def _add_init_arg(p) -> None:
     p.add_argument("--screen-steps", type=_positive_int, default=20,
                    help="HLC steps each clip latent is held for in the best-clip screening (default 20, 3.3 s; "
                         "60 is a whole 300-step episode, the measure the scores use)")
+    p.add_argument("--screen-starts", type=_positive_int, default=1,
+                   help="least number of starts each clip latent is screened from (default 1; more when the worlds "
+                        "hold more: 1024 GPU worlds give 11 for the 93 clips; 16 CPU worlds give 1 unless this is raised)")
 
 
 def _add_fall_arg(p) -> None:
@@ -432,6 +439,7 @@ def _cmd_bench_text(args) -> None:
                                   num_envs=args.num_envs, iterations=args.iterations,
                                   max_seconds=_seconds(args.max_minutes), projection=projection,
                                   projection_warmup=warmup, device=args.device, init=args.init, screen_steps=args.screen_steps,
+                                  screen_starts=args.screen_starts,
                                   compile_scorer=args.compile_scorer))
         print(json.dumps(results[-1]), flush=True)
     out = {"benchmark": "text", "results": results}

@@ -210,27 +210,43 @@ SCREENING_STARTS = 200_000
 reported scores' starts, offset 0, nor the selection's)."""
 
 
+SCREENING_PASS_STRIDE = 1000
+"""Reset-RNG offset between the families of starts of a screening's passes (a world is reset once per pass,
+more often only after falls, so families this far apart share no start)."""
+
+
 SCREEN_HLC_STEPS = 20
 """HLC steps (3.3 s at 6 Hz) each clip latent is held for in the ``best-clip`` screening."""
 
 
 @torch.no_grad()
-def screen_clip_latents(env, hlc_steps: int = SCREEN_HLC_STEPS, progress: bool = True) -> dict:
+def screen_clip_latents(env, hlc_steps: int = SCREEN_HLC_STEPS, progress: bool = True, min_starts: int = 1) -> dict:
     """Score every clip's first LLC latent for the env's text: world w holds clip w mod K's latent
     for ``hlc_steps`` HLC steps (several starts per clip when there are more worlds than clips;
     batches of worlds when fewer); a clip's score is its worlds' mean of 100 x similarity with the
-    steps after a fall as 0, so a latent that falls cannot win. The starts are
-    :data:`SCREENING_STARTS`: the screened latent can be the policy a run keeps, so it is not picked
-    on the starts its reported score is measured on. The env is reset afterwards.
+    steps after a fall as 0, so a latent that falls cannot win. Each clip gets at least ``min_starts``
+    starts, more when the worlds hold more (one start's score is noisy: a clip's luck on it can rank it
+    first, or leave a better one out of the top ten), in passes over the worlds when they hold fewer,
+    each pass from its own family of starts. The starts are :data:`SCREENING_STARTS` on: the screened
+    latent can be the policy a run keeps, so it is not picked on the starts its reported score is
+    measured on. The env is reset afterwards.
 
     Returns ``best_latent`` (D,), ``best_clip`` (name), ``best_score``, ``hlc_steps``,
     ``starts_per_clip`` and ``top`` (the five best clips with their scores)."""
+    if min_starts < 1:
+        raise ValueError(f"min_starts must be >= 1, got {min_starts}")
     clips, firsts = _clip_first_latents(env)
     k = len(firsts)
-    reps = max(1, env.num_envs // k)
-    held = _hold_latents(env, firsts.repeat(reps), steps=hlc_steps, starts=SCREENING_STARTS,  # slot r * k + c: clip c, start r
-                         progress=f"screening {k} clip latents" if progress else None)
-    scores = held["score_falls_as_zero"].view(reps, k).mean(0)
+    fit = max(1, env.num_envs // k)  # starts per clip that one pass over the worlds holds
+    reps = max(min_starts, fit)
+    num_passes, passes = -(-reps // fit), []
+    for j in range(num_passes):  # a pass per family of starts: world w starts alike in every batch of one family,
+        g = min(fit, reps - j * fit)  # so a clip's starts in one pass could land on one world and repeat
+        title = f"screening {k} clip latents" + (f", pass {j + 1} of {num_passes}" if num_passes > 1 else "")
+        held = _hold_latents(env, firsts.repeat(g), steps=hlc_steps,  # slot r * k + c: clip c, its start r
+                             starts=SCREENING_STARTS + j * SCREENING_PASS_STRIDE, progress=title if progress else None)
+        passes.append(held["score_falls_as_zero"].view(g, k))
+    scores = torch.cat(passes).mean(0)
     env.reset()
     names = getattr(env.llc, "clip_names", None)
     name = lambda i: names[int(clips[i])] if names else int(clips[i])  # noqa: E731
@@ -241,19 +257,23 @@ def screen_clip_latents(env, hlc_steps: int = SCREEN_HLC_STEPS, progress: bool =
             "top": [{"clip": name(int(i)), "score": round(float(scores[i]), 3)} for i in ranked[:5]]}
 
 
-def choose_initial_latent(env, init: str, screen_steps: int = SCREEN_HLC_STEPS) -> tuple[torch.Tensor | None, dict | None]:
+def choose_initial_latent(env, init: str, screen_steps: int = SCREEN_HLC_STEPS,
+                          screen_starts: int = 1) -> tuple[torch.Tensor | None, dict | None]:
     """(initial latent or None, the screening's record with its ``seconds`` or None) for ``init``
-    (:data:`INIT_MODES`); ``screen_steps``: the screening's HLC steps per clip (:func:`screen_clip_latents`)."""
+    (:data:`INIT_MODES`); ``screen_steps`` and ``screen_starts``: the screening's HLC steps per clip and
+    its least number of starts per clip (:func:`screen_clip_latents`)."""
     import time
 
     if init not in INIT_MODES:
         raise ValueError(f"init must be one of {INIT_MODES}, got {init!r}")
     if screen_steps < 1:
         raise ValueError(f"screen_steps must be >= 1, got {screen_steps}")
+    if screen_starts < 1:
+        raise ValueError(f"screen_starts must be >= 1, got {screen_starts}")
     if init == "spread":
         return None, None
     start = time.time()
-    screening = screen_clip_latents(env, hlc_steps=screen_steps)
+    screening = screen_clip_latents(env, hlc_steps=screen_steps, min_starts=screen_starts)
     screening["seconds"] = round(time.time() - start, 1)
     return screening.pop("best_latent"), screening
 

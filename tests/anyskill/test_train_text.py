@@ -330,15 +330,26 @@ class LatentAxisScorer(HeadHeightScorer):
         return torch.stack([x, torch.ones_like(x)], dim=-1)
 
 
-@pytest.mark.parametrize("worlds", [3, 9])  # fewer worlds than clips (batches), more (several starts per clip)
-def test_screening_finds_the_clip_latent_the_scorer_prefers(worlds):
+# fewer worlds than clips (batches), more (several starts per clip), and at least 3 starts per clip asked for
+@pytest.mark.parametrize("worlds, min_starts", [(3, 1), (9, 1), (3, 3), (9, 3)])
+def test_screening_finds_the_clip_latent_the_scorer_prefers(worlds, min_starts, monkeypatch):
+    from anyskill.learning import train_text
     from anyskill.learning.train_text import screen_clip_latents
 
     llc = CountingLLC()
     base = HumanoidEnv(EnvConfig(sim=SimConfig(num_worlds=worlds, device="cpu"), reset_mode="default", episode_length=20))
     env = HLCEnv(base, llc, LatentAxisScorer(llc, axis=4), "x")  # axis 4: the first latent of clip 2
-    out = screen_clip_latents(env, hlc_steps=2, progress=False)
-    assert out["best_clip"] == "clip2" and out["starts_per_clip"] == max(1, worlds // 4)
+    held = []  # (family of starts, latent indices) of every pass over the worlds
+    real_hold = train_text._hold_latents
+    monkeypatch.setattr(train_text, "_hold_latents",
+                        lambda env, idx, **kw: held.append((kw["starts"], idx.tolist())) or real_hold(env, idx, **kw))
+    out = screen_clip_latents(env, hlc_steps=2, progress=False, min_starts=min_starts)
+    starts = max(min_starts, worlds // 4)
+    assert out["best_clip"] == "clip2" and out["starts_per_clip"] == starts
+    assert sorted(i for _, idx in held for i in idx) == sorted([0, 2, 4, 6] * starts)  # each clip's first latent
+    families = [f for f, _ in held]
+    assert families[0] == train_text.SCREENING_STARTS and len(set(families)) == len(families)  # no start repeats
+    assert len(held) == -(-starts // max(1, worlds // 4))  # as few passes as the worlds allow
     torch.testing.assert_close(out["best_latent"], llc.latents[4])
     assert [r["clip"] for r in out["top"]][0] == "clip2" and len(out["top"]) == 4
     assert out["top"][0]["score"] > out["top"][1]["score"]
@@ -352,9 +363,12 @@ def test_a_screening_of_no_steps_is_refused_by_name(capsys):
 
     with pytest.raises(ValueError, match="screen_steps"):
         choose_initial_latent(None, "best-clip", 0)  # refused before the env is touched
-    with pytest.raises(SystemExit):
-        main(["train-text", "raise both arms", "--device", "cpu", "--screen-steps", "0"])
-    assert "--screen-steps: must be >= 1" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="screen_starts"):
+        choose_initial_latent(None, "best-clip", 20, 0)
+    for flag in ("--screen-steps", "--screen-starts"):
+        with pytest.raises(SystemExit):
+            main(["train-text", "raise both arms", "--device", "cpu", flag, "0"])
+        assert f"{flag}: must be >= 1" in capsys.readouterr().err
 
 
 def test_an_initial_latent_is_where_the_policy_mean_starts():
@@ -434,11 +448,13 @@ class TestCommand:
         out = tmp_path / "text"
         main(["train-text", "raise both arms", "--device", "cpu", "--llc", str(llc), "--scorer", "offline",
               "--num-envs", "2", "--iterations", "2", "--run-dir", str(out), "--projection", "--projection-warmup", "1",
-              "--projection-check-every", "2", "--select-every", "0", "--screen-steps", "3"])  # the default --init best-clip screens the two clips first
+              "--projection-check-every", "2", "--select-every", "0", "--screen-steps", "3", "--screen-starts", "2"])  # the default --init best-clip screens the two clips first
         screening = json.loads((out / "latent_screening.json").read_text())
         assert screening["best_clip"] in motions.clip_names and len(screening["top"]) == 2 and screening["hlc_steps"] == 3
+        assert screening["starts_per_clip"] == 2  # 2 worlds would give each of the 2 clips 1
         run = json.loads((out / "text_run.json").read_text())
-        assert run["init"] == "best-clip" and run["screen_steps"] == 3 and run["scorer_grounding"] > 0.4
+        assert run["init"] == "best-clip" and run["screen_steps"] == 3 and run["screen_starts"] == 2
+        assert run["scorer_grounding"] > 0.4
         assert run["scorer_reading"][0][0] == "raising both arms above the head"
         scores = json.loads((out / "scores.json").read_text())
         assert scores["text"] == "raise both arms" and "offline" in scores["scorer"]
