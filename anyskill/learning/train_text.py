@@ -211,8 +211,8 @@ reported scores' starts, offset 0, nor the selection's)."""
 
 
 SCREENING_PASS_STRIDE = 1000
-"""Reset-RNG offset between the families of starts of a screening's passes (a world is reset once per pass,
-more often only after falls, so families this far apart share no start)."""
+"""Reset-RNG offset between the families of starts of a screening's passes (every batch of a pass restarts its
+family, and a world is reset once per batch, more often only after falls, so families this far apart share no start)."""
 
 
 SCREEN_HLC_STEPS = 20
