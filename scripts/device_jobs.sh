@@ -14,6 +14,7 @@
 #                                                        then the fine-tune of it under the 0.5 m fall rule (llc job,
 #                                                        RUN=/tmp/llc05) and its eval-llc: what one call should do first
 #   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
+#                                                        (LLC=EXPORT: that LLC; TEXT_DIR=DIR: runs there, not /tmp/text)
 #   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
 #   bash scripts/device_jobs.sh sweep MINUTES TEXT 'ARGS' ...   train-text runs of one instruction side by side,
 #                                                        one per quoted ARGS string, then its baselines -> $OUT
@@ -73,20 +74,21 @@ eval-llc)
 text)
   minutes=$1; shift
   llc=${LLC:-$RUN.export.pt}  # the LLC the llc job exported on this machine
-  mkdir -p /tmp/text
+  td=${TEXT_DIR:-/tmp/text}  # TEXT_DIR: another folder, to run two LLCs' tables side by side
+  mkdir -p "$td"
   mapfile -t texts < <(grep -v '^#' "$ANYSKILL_DATA/texts/paper_instructions.txt" | head -5)
   for i in "${!texts[@]}"; do  # five runs share the GPU (timings are not single-run timings)
-    python -m anyskill.cli train-text "${texts[$i]}" --scorer offline --max-minutes "$minutes" --run-dir "/tmp/text/$i" --llc "$llc" "$@" \
-      > "/tmp/text/$i.log" 2>&1 &
+    python -m anyskill.cli train-text "${texts[$i]}" --scorer offline --max-minutes "$minutes" --run-dir "$td/$i" --llc "$llc" "$@" \
+      > "$td/$i.log" 2>&1 &
   done
   wait
   for i in "${!texts[@]}"; do
-    python -m anyskill.cli text-baselines "${texts[$i]}" --scorer offline --llc "$llc" --out "/tmp/text/$i/baselines.json" \
-      > "/tmp/text/$i.baselines.log" 2>&1 &
+    python -m anyskill.cli text-baselines "${texts[$i]}" --scorer offline --llc "$llc" --out "$td/$i/baselines.json" \
+      > "$td/$i.baselines.log" 2>&1 &
   done
   wait
-  tails /tmp/text
-  tar czf "$OUT/text_runs.tgz" -C /tmp/text --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;
+  tails "$td"
+  tar czf "$OUT/$(basename "$td")_runs.tgz" -C "$td" --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;
 sweep)
   minutes=$1; text=$2; shift 2
   llc=${LLC:-$PWD/models/llc_default.pt}
