@@ -122,6 +122,9 @@ class TestHLCEnv:
         _, reward, _, _ = env.step(torch.ones(N, D))
         h = base.body_pos_t[:, 2, 2]
         torch.testing.assert_close(reward, 2.5 * (h / torch.sqrt(h**2 + 1.0)), atol=1e-5, rtol=1e-5)
+        # the similarity that the drop rule, the policy selection and scores.json read stays the plain cosine,
+        # so runs trained on different variants are scored by one measure (scripts/reward_ablation.sh)
+        torch.testing.assert_close(env.similarity, h / torch.sqrt(h**2 + 1.0), atol=1e-5, rtol=1e-5)
 
     def test_eight_successive_drops_reset_the_world(self, base):
         falling = [torch.tensor([[10.0 - k, 1.0]] * N) for k in range(20)]  # similarity drops every step
