@@ -74,7 +74,7 @@ eval-llc)
 text)
   minutes=$1; shift
   llc=${LLC:-$RUN.export.pt}  # the LLC the llc job exported on this machine
-  td=${TEXT_DIR:-/tmp/text}  # TEXT_DIR: another folder, to run two LLCs' tables side by side
+  td=${TEXT_DIR:-/tmp/text}  # TEXT_DIR: another folder, e.g. for a second LLC's table on the same machine
   mkdir -p "$td"
   mapfile -t texts < <(grep -v '^#' "$ANYSKILL_DATA/texts/paper_instructions.txt" | head -5)
   for i in "${!texts[@]}"; do  # five runs share the GPU (timings are not single-run timings)

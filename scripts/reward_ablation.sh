@@ -7,7 +7,7 @@
 # ROOT=folder (default runs/reward_ablation) gets one folder per variant; BASELINES=folder with <i>/baselines.json
 # of the same LLC, starts and worlds (e.g. an earlier text_table ROOT) is copied in, so they are not scored again.
 set -eu
-n=${1:-3}; shift; [ "${1:-}" = "--" ] && shift
+n=${1:-3}; shift $(( $# > 0 ? 1 : 0 )); [ "${1:-}" = "--" ] && shift
 root=${ROOT:-runs/reward_ablation}
 read -r -a variants <<< "${VARIANTS:-projection clip_s avgpool velocity_bonus}"
 one() {
