@@ -4,8 +4,8 @@
 # same measure (the scorer's plain cosine; the variant changes only what PPO is rewarded with).
 #   bash scripts/reward_ablation.sh N -- extra train-text args (e.g. --device cpu --num-envs 16 --max-minutes 8)
 # VARIANTS='projection clip_s ...' (default: the four besides cosine, whose runs are the tables of the README);
-# ROOT=folder (default runs/reward_ablation) gets one folder per variant; BASELINES=folder with <i>/baselines.json
-# of the same LLC, starts and worlds (e.g. an earlier text_table ROOT) is copied in, so they are not scored again.
+# ROOT=folder (default runs/reward_ablation) gets one folder per variant; BASELINES=folder goes to text_table.sh
+# (its <i>/baselines.json of the same LLC, starts and worlds are used, not scored again).
 set -eu
 n=${1:-3}; shift $(( $# > 0 ? 1 : 0 )); [ "${1:-}" = "--" ] && shift
 root=${ROOT:-runs/reward_ablation}
@@ -13,11 +13,6 @@ read -r -a variants <<< "${VARIANTS:-projection clip_s avgpool velocity_bonus}"
 one() {
   local v=$1; shift
   mkdir -p "$root/$v"
-  if [ -n "${BASELINES:-}" ]; then
-    for ((i = 0; i < n; i++)); do
-      [ -f "$BASELINES/$i/baselines.json" ] && mkdir -p "$root/$v/$i" && cp -n "$BASELINES/$i/baselines.json" "$root/$v/$i/"
-    done
-  fi
   ROOT="$root/$v" bash scripts/text_table.sh "$n" 1 -- --reward "$v" "$@" > "$root/$v.out" 2>&1
 }
 for ((k = 0; k < ${#variants[@]}; k += 2)); do

@@ -6,7 +6,8 @@
 # a line "TEXT<tab>SCENE" trains and scores that instruction in an interaction scene (--scene SCENE).
 # ROOT=folder writes elsewhere; a <i>/baselines.json already there is kept (the baselines depend only on the
 # instruction, the LLC and its action noise, the starts, the number of worlds and the fall rule, not on the HLC's
-# settings: a --llc-action-std run needs its own ROOT).
+# settings: a --llc-action-std run needs its own ROOT). BASELINES=folder: a <i>/baselines.json there (an earlier ROOT of
+# the same LLC, starts and worlds) is used where ROOT has none, so it is not scored again.
 set -eu
 n=${1:-5}; par=${2:-2}; shift $(( $# >= 2 ? 2 : $# )); [ "${1:-}" = "--" ] && shift
 root=${ROOT:-runs/text_table}
@@ -18,6 +19,7 @@ run_one() {
   [ "$t" != "$line" ] && scene=(--scene "${line#*$'\t'}")
   local keep="$root/$i.baselines.json"  # train-text moves an earlier run in $root/$i aside, baselines with it
   [ -f "$root/$i/baselines.json" ] && cp "$root/$i/baselines.json" "$keep"
+  [ ! -f "$keep" ] && [ -n "${BASELINES:-}" ] && [ -f "$BASELINES/$i/baselines.json" ] && cp "$BASELINES/$i/baselines.json" "$keep"
   OMP_NUM_THREADS=1 python -m anyskill.cli train-text "$t" --scorer offline --run-dir "$root/$i" "${scene[@]}" "$@" > "$root/$i.log" 2>&1
   [ -f "$keep" ] && [ ! -f "$root/$i/baselines.json" ] && mv "$keep" "$root/$i/baselines.json"
   rm -f "$keep"
