@@ -187,7 +187,8 @@ def _cmd_train_text(args) -> None:
     scores = evaluate_text_policy(runner, run_dir, scorer_name=scorer_name, renderer=renderer, original_text=original)
     print(json.dumps(scores, indent=2))
     _print_down_warning(scores)
-    print(f"outputs in {run_dir}: best_episode.gif, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
+    upright = ", best_upright_episode.gif (the best world that stayed up)" if "best_upright_world" in scores else ""
+    print(f"outputs in {run_dir}: best_episode.gif{upright}, curves.png, scores.json, states.npz, model_*.pt, TensorBoard logs")
 
 
 def _print_down_warning(scores: dict) -> None:

@@ -14,7 +14,8 @@
 #                                                        then the fine-tune of it under the 0.5 m fall rule (llc job,
 #                                                        RUN=/tmp/llc05) and its eval-llc: what one call should do first
 #   bash scripts/device_jobs.sh text MINUTES             first five paper instructions (offline scorer) -> $OUT
-#                                                        (LLC=EXPORT: that LLC; TEXT_DIR=DIR: runs there, not /tmp/text)
+#                                                        (LLC=EXPORT: that LLC; TEXT_DIR=DIR: runs there, not /tmp/text;
+#                                                        BASELINES=0: no text-baselines, e.g. for a second seed)
 #   bash scripts/device_jobs.sh finish MINUTES           eval-llc and text MINUTES side by side
 #   bash scripts/device_jobs.sh sweep MINUTES TEXT 'ARGS' ...   train-text runs of one instruction side by side,
 #                                                        one per quoted ARGS string, then its baselines -> $OUT
@@ -83,6 +84,7 @@ text)
   done
   wait
   for i in "${!texts[@]}"; do
+    [ "${BASELINES:-1}" = 0 ] && break  # BASELINES=0: not (an earlier table's baselines.json, same LLC and starts)
     python -m anyskill.cli text-baselines "${texts[$i]}" --scorer offline --llc "$llc" --out "$td/$i/baselines.json" \
       > "$td/$i.baselines.log" 2>&1 &
   done

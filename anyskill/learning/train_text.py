@@ -11,7 +11,8 @@ writes:
   first ``num_frames`` frames are its episode (the start, then the state after each LLC step up to
   the one in which it fell or timed out, which had reset it); later ones belong to the next episode;
 - ``best_episode.gif``: the world with the highest score when the steps after a fall count as 0
-  (``best_world`` in scores.json), rendered from the training camera; ``curves.png``: reward and
+  (``best_world`` in scores.json), rendered from the training camera, and ``best_upright_episode.gif``
+  when that world spent time down (:func:`gif_worlds`); ``curves.png``: reward and
   similarity curves; the checkpoints and logs.
 """
 
@@ -698,6 +699,19 @@ def text_baselines(env) -> dict:
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 
 
+def gif_worlds(ep: dict) -> tuple[int, int | None]:
+    """The worlds whose episodes become GIFs: the highest score with the steps after a fall as 0 (the skill
+    held, not a 2-second episode whose fall lands in a pose that matches the text), and, when that world spent
+    time down (head under DOWN_HEAD_HEIGHT), the highest score with those steps as 0 too, if another world:
+    the scorer may like a humanoid lying with its arms up for "raise both arms", while "lie down" should
+    lie, so both are shown rather than one rule chosen for every instruction."""
+    best = int(ep["score_falls_as_zero"].argmax())
+    upright = int(ep["score_down_as_zero"].argmax())
+    if float(ep["time_down"][best]) == 0.0 or upright == best or float(ep["score_down_as_zero"][upright]) <= 0.0:
+        return best, None
+    return best, upright
+
+
 @torch.no_grad()
 def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, renderer=None, fps: float = 30.0,
                          original_text: str | None = None) -> dict:  # fmt: skip
@@ -716,9 +730,7 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
     policy = runner.get_inference_policy(device=env.device)
     ep = run_text_episode(env, lambda obs, step: policy(obs), record=True)
     frames, sim, lengths, per_world = ep["frames"], ep["similarity"], ep["lengths"], ep["score"] / 100.0
-    # the GIF's world: the highest score with the steps after a fall as 0, so it shows the skill held
-    # rather than a 2-second episode whose fall lands in a pose that matches the text
-    best = int(ep["score_falls_as_zero"].argmax())
+    best, upright = gif_worlds(ep)
     scores = {
         "text": env.text,
         "scorer": scorer_name,
@@ -735,9 +747,13 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
         "down_rate": float(ep["ended_down"].float().mean()),  # fell, or lay on the ground over the last second
         "time_down": round(float(ep["time_down"].mean()), 3),  # share of the episode on the ground or fallen
         "best_world_ended_down": bool(ep["ended_down"][best]),
+        "best_world_time_down": round(float(ep["time_down"][best]), 3),
         "down_head_height": DOWN_HEAD_HEIGHT,
         "num_worlds": env.num_envs,
     }
+    if upright is not None:  # the GIF's world spent time down: the best upright one too (best_upright_episode.gif)
+        scores["best_upright_world"] = upright
+        scores["similarity_score_down_as_zero_best_upright_world"] = round(float(ep["score_down_as_zero"][upright]), 3)
     if env.cfg_hlc.early_termination:  # the same policy scored with training's similarity-drop rule on
         cut = run_text_episode(env, lambda obs, step: policy(obs), similarity_termination=True)
         scores["similarity_score_drop_rule"] = round(float(cut["score"].mean()), 3)
@@ -763,13 +779,15 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
                         num_frames=ep["num_frames"].cpu().numpy(),
                         body_names=np.array(env.body_names))
     os.replace(tmp, out_dir / "states.npz")
-    if renderer is not None:
-        t_end = int(ep["num_frames"][best])  # frames after it are of the next episode
-        images = [renderer.render_poses(frames[best, t : t + 64]).clone() for t in range(0, t_end, 64)]
+    for world, name in ((best, "best_episode.gif"), (upright, "best_upright_episode.gif")):
+        if renderer is None or world is None:
+            continue
+        t_end = int(ep["num_frames"][world])  # frames after it are of the next episode
+        images = [renderer.render_poses(frames[world, t : t + 64]).clone() for t in range(0, t_end, 64)]
         video = (torch.cat(images)[:t_end].clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
-        tmp = temporary_beside(out_dir / "best_episode.gif")
+        tmp = temporary_beside(out_dir / name)
         imageio.mimsave(tmp, list(video), duration=1000.0 / fps, loop=0)
-        os.replace(tmp, out_dir / "best_episode.gif")
+        os.replace(tmp, out_dir / name)
     logs = Path(runner.logger.log_dir) if runner.logger.log_dir else None
     if logs is not None and any(logs.glob("events.out.tfevents*")):
         try:

@@ -66,6 +66,26 @@ def _check_scores_against_states(saved: dict, states, full: int) -> None:
     assert saved["fall_rate"] == pytest.approx(want["fell"].mean()) and saved["down_rate"] == pytest.approx(want["ended_down"].mean())
     # the GIF's world has the highest score with the steps after a fall as 0
     assert saved["best_world"] == int(want["score_falls_as_zero"].argmax())
+    assert "best_upright_world" not in saved or saved["best_world_time_down"] > 0
+
+
+def test_the_gifs_show_the_best_world_and_the_best_upright_one_when_that_lay_down():
+    """best_episode.gif: highest score with the steps after a fall as 0; best_upright_episode.gif only when
+    that world spent time down and another world scores higher with the steps down as 0 too."""
+    from anyskill.learning.train_text import gif_worlds
+
+    def ep(falls, down, time_down):
+        return {"score_falls_as_zero": torch.tensor(falls), "score_down_as_zero": torch.tensor(down),
+                "time_down": torch.tensor(time_down)}
+
+    # world 0 lies with its arms up (scored highest), world 2 stands: both shown
+    assert gif_worlds(ep([40.0, 10.0, 30.0], [5.0, 10.0, 30.0], [0.8, 0.0, 0.0])) == (0, 2)
+    # the best world never went down: one GIF
+    assert gif_worlds(ep([40.0, 10.0, 30.0], [40.0, 10.0, 30.0], [0.0, 0.0, 0.0])) == (0, None)
+    # it went down for a while but is still the best with those steps as 0: one GIF
+    assert gif_worlds(ep([40.0, 10.0, 30.0], [35.0, 10.0, 30.0], [0.1, 0.0, 0.0])) == (0, None)
+    # every world lay down the whole time ("lie down"): nothing upright to show
+    assert gif_worlds(ep([40.0, 10.0], [0.0, 0.0], [1.0, 1.0])) == (0, None)
 
 
 def test_two_iterations_then_a_scored_rendered_evaluation(tmp_path):
