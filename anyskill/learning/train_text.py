@@ -779,6 +779,8 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
                         num_frames=ep["num_frames"].cpu().numpy(),
                         body_names=np.array(env.body_names))
     os.replace(tmp, out_dir / "states.npz")
+    if upright is None:  # an earlier evaluation's in this folder would not be of these scores
+        (out_dir / "best_upright_episode.gif").unlink(missing_ok=True)
     for world, name in ((best, "best_episode.gif"), (upright, "best_upright_episode.gif")):
         if renderer is None or world is None:
             continue
