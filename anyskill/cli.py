@@ -742,7 +742,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--verbose", action="store_true",
                    help="also print rsl-rl's per-iteration block (left out beside the progress bar; TensorBoard has it)")
     p.add_argument("--clip-checkpoint", default=None, help="a local open_clip ViT-B-32 checkpoint file")
-    p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus"))
+    p.add_argument("--reward", default="cosine", choices=("cosine", "projection", "clip_s", "avgpool", "velocity_bonus", "ground_prior"))
     p.add_argument("--no-early-termination", action="store_true", help="the ablation: no similarity-drop resets")
     p.add_argument("--enhance", action="store_true",
                    help="reward the text's rewrite into pose phrases (see enhance-text) instead of the text itself")

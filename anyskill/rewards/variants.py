@@ -9,7 +9,11 @@ history and forget it for reset worlds (``reset(mask)``, a (N,) bool mask).
   projection onto the direction from a baseline prompt's feature to the text's;
 - ``clip_s`` (CLIPScore, Hessel et al. 2021): w * max(cos, 0), w = 2.5;
 - ``avgpool`` (VideoCLIP-like): cos of the mean of the agent's last ``window`` features;
-- ``velocity_bonus``: cos + w_vel * min(|root horizontal speed| / v_ref, 1).
+- ``velocity_bonus``: cos + w_vel * min(|root horizontal speed| / v_ref, 1);
+- ``ground_prior`` (offline scorer only): cos against the text feature with each ground-posture posecode
+  (:data:`GROUND_POSTURES`) the text does not ask for set to -eps |f_text|: a text that names no lying,
+  sitting, kneeling or crawling asks to stay on the feet (the scorer as shipped gives a humanoid lying on its
+  back with its arms towards the sky 41.6 for "raise two arms", above standing with the arms forward, 26.2).
 """
 
 from __future__ import annotations
@@ -18,7 +22,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["Cosine", "Projection", "ClipS", "AvgPool", "VelocityBonus", "VARIANTS", "make_text_reward"]
+__all__ = ["Cosine", "Projection", "ClipS", "AvgPool", "VelocityBonus", "GroundPrior", "GROUND_POSTURES", "VARIANTS",
+           "make_text_reward"]
+
+GROUND_POSTURES = ("kneeling on the floor", "sitting on the floor", "in a push-up position", "lying on the floor",
+                   "on hands and knees")
+"""The offline scorer's posecodes (canonical phrases) of a body on the ground, for ``ground_prior``."""
 
 
 def _cos(agent: Tensor, text: Tensor) -> Tensor:
@@ -98,7 +107,22 @@ class VelocityBonus(Cosine):
         return _cos(agent, text) + self.weight * (speed / self.reference_speed).clamp(max=1.0)
 
 
-VARIANTS = {"cosine": Cosine, "projection": Projection, "clip_s": ClipS, "avgpool": AvgPool, "velocity_bonus": VelocityBonus}
+class GroundPrior(Cosine):
+    """cos(f_agent, f_text') with f_text' = f_text, where each posecode of ``ground`` (indices into the
+    offline scorer's posecode space) that the text does not ask for (relevance <= 0) is -eps |f_text|."""
+
+    def __init__(self, ground: Tensor, eps: float = 0.3):
+        self.ground, self.eps = ground, eps
+
+    def __call__(self, agent: Tensor, text: Tensor, *, root_lin_vel: Tensor | None = None) -> Tensor:
+        g = self.ground.to(text.device)
+        prior = text.clone()
+        prior[g] = torch.where(text[g] <= 0, -self.eps * text.norm(), text[g])
+        return _cos(agent, prior)
+
+
+VARIANTS = {"cosine": Cosine, "projection": Projection, "clip_s": ClipS, "avgpool": AvgPool, "velocity_bonus": VelocityBonus,
+            "ground_prior": GroundPrior}
 
 
 def make_text_reward(name: str, **kwargs) -> Cosine:

@@ -64,7 +64,30 @@ class TestVariants:
         with pytest.raises(ValueError, match="root_lin_vel"):
             make_text_reward("velocity_bonus")(AGENT, TEXT)
 
+    def test_ground_prior_counts_an_unasked_ground_posture_against_the_pose(self):
+        # posecodes: 0 arms up (asked), 1 lying (a ground posture, not asked), 2 sitting (a ground posture, asked)
+        text = torch.tensor([0.8, 0.0, 0.6])
+        agent = torch.tensor([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        r = make_text_reward("ground_prior", ground=torch.tensor([1, 2]), eps=0.5)(agent, text)
+        prior = torch.tensor([0.8, -0.5, 0.6]) / math.sqrt(1.25)  # lying at -eps |text|; sitting, asked, kept
+        torch.testing.assert_close(r, torch.nn.functional.normalize(agent, dim=-1) @ prior)
+        assert r[1] < 0.8 / math.sqrt(2)  # arms up while lying: below its plain cosine
+        assert r[0] == pytest.approx(0.8 / math.sqrt(1.25))  # no ground posture: the cosine, times |text| / |prior|
+
+    def test_train_text_refuses_the_ground_prior_without_the_posecode_space(self):
+        from anyskill.learning.train_text import _ground_posecodes
+
+        from anyskill.rewards.offline_scorer import HashingEmbedder, OfflineScorer
+        from anyskill.rewards.variants import GROUND_POSTURES
+
+        with pytest.raises(ValueError, match="offline scorer in its posecode space"):
+            _ground_posecodes(object())
+        with pytest.raises(ValueError, match="offline scorer in its posecode space"):
+            _ground_posecodes(OfflineScorer(embedder=HashingEmbedder(dim=16), space="embedding"))
+        scorer = OfflineScorer(embedder=HashingEmbedder(dim=16))
+        assert [scorer.captioner.phrases[i] for i in _ground_posecodes(scorer)] == list(GROUND_POSTURES)
+
     def test_unknown_name_lists_the_choices(self):
         with pytest.raises(ValueError, match="cosine"):
             make_text_reward("nope")
-        assert set(VARIANTS) == {"cosine", "projection", "clip_s", "avgpool", "velocity_bonus"}
+        assert set(VARIANTS) == {"cosine", "projection", "clip_s", "avgpool", "velocity_bonus", "ground_prior"}
