@@ -83,12 +83,13 @@ text)
       > "$td/$i.log" 2>&1 &
   done
   wait
-  for i in "${!texts[@]}"; do
-    [ "${BASELINES:-1}" = 0 ] && break  # BASELINES=0: not (an earlier table's baselines.json, same LLC and starts)
-    python -m anyskill.cli text-baselines "${texts[$i]}" --scorer offline --llc "$llc" --out "$td/$i/baselines.json" \
-      > "$td/$i.baselines.log" 2>&1 &
-  done
-  wait
+  if [ "${BASELINES:-1}" != 0 ]; then  # BASELINES=0: not (an earlier table's baselines.json, same LLC and starts)
+    for i in "${!texts[@]}"; do
+      python -m anyskill.cli text-baselines "${texts[$i]}" --scorer offline --llc "$llc" --out "$td/$i/baselines.json" \
+        > "$td/$i.baselines.log" 2>&1 &
+    done
+    wait
+  fi
   tails "$td"
   tar czf "$OUT/$(basename "$td")_runs.tgz" -C "$td" --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;
 sweep)

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # the checkout, installed or not
 
 from anyskill.rewards import offline_scorer as osc  # noqa: E402
-from anyskill.rewards.variants import GROUND_POSTURES  # noqa: E402
+from anyskill.rewards.variants import ground_posecodes, with_ground_prior  # noqa: E402
 
 _plain_clause_vector = osc.OfflineScorer.clause_vector
 
@@ -34,10 +34,7 @@ def with_prior(eps: float) -> None:
 
     def clause_vector(self, emb, keep, bias):
         v = _plain_clause_vector(self, emb, keep, bias)
-        if eps == 0:
-            return v
-        g = torch.tensor([self.captioner.phrases.index(n) for n in GROUND_POSTURES], device=v.device)
-        return v.index_put((g,), torch.where(v[g] <= 0, -eps * v.norm(), v[g]))
+        return v if eps == 0 else with_ground_prior(v, ground_posecodes(self), eps)  # the reward's own rule
 
     osc.OfflineScorer.clause_vector = clause_vector
 

@@ -64,7 +64,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
     from ..paths import REPO_ROOT
     from ..render import BatchRenderer
     from ..rewards.select import build_scorer
-    from ..rewards.variants import make_text_reward
+    from ..rewards.variants import ground_posecodes, make_text_reward
     from ..scene import SceneObject, load_scene
     from ..sim import SimConfig, resolve_device
     from .frozen_llc import FrozenLLC
@@ -106,7 +106,7 @@ def build_text_env(text: str, *, llc: str | None, scorer_kind: str, clip_checkpo
         scorer.compile()
     reward_kwargs = {"baseline": scorer.text_features(["a humanoid"])[0]} if reward == "projection" else {}
     if reward == "ground_prior":
-        reward_kwargs = {"ground": _ground_posecodes(scorer)}
+        reward_kwargs = {"ground": ground_posecodes(scorer)}
     env = HLCEnv(base, frozen, scorer, text, cfg, text_reward=make_text_reward(reward, **reward_kwargs), scene_object=obj)
     return env, renderer, scorer_name, llc_path
 
@@ -411,19 +411,6 @@ class _ChunkedLearn:
 
 class _TimeUp(Exception):
     """Raised after the PPO update in which ``max_seconds`` ran out."""
-
-
-def _ground_posecodes(scorer) -> torch.Tensor:
-    """Indices of the offline scorer's ground-posture posecodes (``--reward ground_prior`` reads its posecode space)."""
-    from ..rewards.variants import GROUND_POSTURES
-
-    phrases = getattr(getattr(scorer, "captioner", None), "phrases", None)
-    if phrases is None or getattr(scorer, "space", None) != "posecode":
-        raise ValueError("--reward ground_prior needs the offline scorer in its posecode space (--scorer offline)")
-    missing = [n for n in GROUND_POSTURES if n not in phrases]
-    if missing:
-        raise ValueError(f"--reward ground_prior: the scorer has no posecode {missing}")
-    return torch.tensor([list(phrases).index(n) for n in GROUND_POSTURES])
 
 
 def train_text(hlc_env, train_cfg: dict, run_dir: str | Path, *, iterations: int, progress: bool = True,

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["Cosine", "Projection", "ClipS", "AvgPool", "VelocityBonus", "GroundPrior", "GROUND_POSTURES", "VARIANTS",
-           "make_text_reward"]
+           "ground_posecodes", "with_ground_prior", "make_text_reward"]
 
 GROUND_POSTURES = ("kneeling on the floor", "sitting on the floor", "in a push-up position", "lying on the floor",
                    "on hands and knees")
@@ -107,18 +107,32 @@ class VelocityBonus(Cosine):
         return _cos(agent, text) + self.weight * (speed / self.reference_speed).clamp(max=1.0)
 
 
+def ground_posecodes(scorer) -> Tensor:
+    """Indices of :data:`GROUND_POSTURES` in an offline scorer's posecode space (``ground_prior`` reads it)."""
+    phrases = getattr(getattr(scorer, "captioner", None), "phrases", None)
+    if phrases is None or getattr(scorer, "space", None) != "posecode":
+        raise ValueError("--reward ground_prior needs the offline scorer in its posecode space (--scorer offline)")
+    missing = [n for n in GROUND_POSTURES if n not in phrases]
+    if missing:
+        raise ValueError(f"--reward ground_prior: the scorer has no posecode {missing}")
+    return torch.tensor([list(phrases).index(n) for n in GROUND_POSTURES])
+
+
+def with_ground_prior(text: Tensor, ground: Tensor, eps: float) -> Tensor:
+    """``text`` (D,) with each posecode of ``ground`` it does not ask for (relevance <= 0) at -eps |text|."""
+    g = ground.to(text.device)
+    return text.index_put((g,), torch.where(text[g] <= 0, -eps * text.norm(), text[g]))
+
+
 class GroundPrior(Cosine):
-    """cos(f_agent, f_text') with f_text' = f_text, where each posecode of ``ground`` (indices into the
-    offline scorer's posecode space) that the text does not ask for (relevance <= 0) is -eps |f_text|."""
+    """cos(f_agent, f_text') with f_text' = :func:`with_ground_prior` (f_text, ``ground``, ``eps``); ``ground``:
+    :func:`ground_posecodes` of the offline scorer."""
 
     def __init__(self, ground: Tensor, eps: float = 0.3):
         self.ground, self.eps = ground, eps
 
     def __call__(self, agent: Tensor, text: Tensor, *, root_lin_vel: Tensor | None = None) -> Tensor:
-        g = self.ground.to(text.device)
-        prior = text.clone()
-        prior[g] = torch.where(text[g] <= 0, -self.eps * text.norm(), text[g])
-        return _cos(agent, prior)
+        return _cos(agent, with_ground_prior(text, self.ground, self.eps))
 
 
 VARIANTS = {"cosine": Cosine, "projection": Projection, "clip_s": ClipS, "avgpool": AvgPool, "velocity_bonus": VelocityBonus,

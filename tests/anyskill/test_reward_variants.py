@@ -74,18 +74,16 @@ class TestVariants:
         assert r[1] < 0.8 / math.sqrt(2)  # arms up while lying: below its plain cosine
         assert r[0] == pytest.approx(0.8 / math.sqrt(1.25))  # no ground posture: the cosine, times |text| / |prior|
 
-    def test_train_text_refuses_the_ground_prior_without_the_posecode_space(self):
-        from anyskill.learning.train_text import _ground_posecodes
-
+    def test_the_ground_prior_refuses_a_scorer_without_the_posecode_space(self):
         from anyskill.rewards.offline_scorer import HashingEmbedder, OfflineScorer
-        from anyskill.rewards.variants import GROUND_POSTURES
+        from anyskill.rewards.variants import GROUND_POSTURES, ground_posecodes
 
         with pytest.raises(ValueError, match="offline scorer in its posecode space"):
-            _ground_posecodes(object())
+            ground_posecodes(object())
         with pytest.raises(ValueError, match="offline scorer in its posecode space"):
-            _ground_posecodes(OfflineScorer(embedder=HashingEmbedder(dim=16), space="embedding"))
+            ground_posecodes(OfflineScorer(embedder=HashingEmbedder(dim=16), space="embedding"))
         scorer = OfflineScorer(embedder=HashingEmbedder(dim=16))
-        assert [scorer.captioner.phrases[i] for i in _ground_posecodes(scorer)] == list(GROUND_POSTURES)
+        assert [scorer.captioner.phrases[i] for i in ground_posecodes(scorer)] == list(GROUND_POSTURES)
 
     def test_unknown_name_lists_the_choices(self):
         with pytest.raises(ValueError, match="cosine"):
