@@ -114,7 +114,10 @@ main)
   start=$(date +%s)
   python -m anyskill.cli train-text "$text" --max-minutes "$minutes" --run-dir /tmp/main/run "$@" > /tmp/main/train.log 2>&1
   echo "{\"train_text_wall_s\": $(( $(date +%s) - start ))}" > /tmp/main/wall.json
-  python -m anyskill.cli text-baselines "$text" --scorer offline --out /tmp/main/baselines.json > /tmp/main/baselines.log 2>&1
+  # the baselines on the run's own LLC (an --llc in ARGS): session 39's first try scored them on the shipped one
+  llc_arg=$(printf '%s\n' "$@" | grep -A1 -x -- '--llc' | grep -v -x -- '--llc' | head -1)
+  python -m anyskill.cli text-baselines "$text" --scorer offline --out /tmp/main/baselines.json ${llc_arg:+--llc "$llc_arg"} \
+    > /tmp/main/baselines.log 2>&1
   tails /tmp/main
   tar czf "$OUT/main_run.tgz" -C /tmp/main --exclude='model_*.pt' --exclude='*.log' --exclude='states.npz' . ;;  # states: 111 MB at 1024 worlds
 slim)

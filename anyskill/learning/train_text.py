@@ -701,6 +701,16 @@ def text_baselines(env) -> dict:
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 
 
+def _selection_curve(path: Path) -> tuple[list[int], list[float]] | None:
+    """(iterations, scores) of a run's policy selections from its ``selection.json`` (None if it has none)."""
+    if not path.is_file():
+        return None
+    history = json.loads(path.read_text()).get("history") or []
+    if not history:
+        return None
+    return [int(h["iteration"]) for h in history], [float(h["score_falls_as_zero"]) for h in history]
+
+
 def gif_worlds(ep: dict) -> tuple[int, int | None]:
     """The worlds whose episodes become GIFs: the highest score with the steps after a fall as 0 (the skill
     held, not a 2-second episode whose fall lands in a pose that matches the text), and, when that world spent
@@ -798,6 +808,9 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
             # every policy selection restarts all worlds at spread episode lengths: the short episodes just after
             # pull the episode means down for a few iterations (dotted lines), training is not lost there
             scalars = read_scalars(logs)
+            picked = _selection_curve(logs / "selection.json")
+            if picked is not None:  # the start's scoring comes before rsl-rl opens its writer: TensorBoard lacks it
+                scalars["Selection/score_falls_as_zero"] = picked
             marks = scalars.get("Selection/score_falls_as_zero", ([], []))[0][1:-1]
             plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length",
                                 "Loss/value", "Policy/mean_std", "Selection/score_falls_as_zero"], out_dir / "curves.png",

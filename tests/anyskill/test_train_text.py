@@ -156,6 +156,23 @@ def test_the_policy_kept_is_the_best_scored_one_and_the_pieces_leave_no_extra_ch
     assert sorted(_logged_iterations(tmp_path / "run")) == [0, 1, 2, 3, 4]
 
 
+def test_the_curves_show_every_policy_selection_from_the_start(tmp_path, monkeypatch):
+    # the start's selection runs before rsl-rl opens its TensorBoard writer: the curves take them from selection.json
+    import anyskill.plots as plots
+    from anyskill.plots import read_scalars
+
+    run = tmp_path / "run"
+    runner = train_text(_stand_in_env(2, episode_length=10), _tiny_cfg(2, save_interval=100, hidden=8), run,
+                        iterations=5, progress=False, select_every=2)  # fmt: skip
+    assert read_scalars(run)["Selection/score_falls_as_zero"][0] == [2, 4, 5]  # TensorBoard misses iteration 0
+    drawn = {}
+    monkeypatch.setattr(plots, "plot_scalars", lambda logs, tags, out, **kw: drawn.update(kw))
+    evaluate_text_policy(runner, tmp_path / "out", scorer_name="stand-in")
+    history = json.loads((run / "selection.json").read_text())["history"]
+    assert drawn["scalars"]["Selection/score_falls_as_zero"] == ([0, 2, 4, 5], [h["score_falls_as_zero"] for h in history])
+    assert drawn["marks"] == [2, 4]  # the selections between the start and the last, where every world restarted
+
+
 def _logged_iterations(run_dir) -> list[int]:
     from anyskill.plots import read_scalars
 
