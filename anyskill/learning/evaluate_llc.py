@@ -38,7 +38,8 @@ from ..atomic_io import write_json_atomic
 __all__ = ["load_llc_runner", "frozen_llc_runner", "evaluate_llc"]
 
 CURVE_TAGS = ["Train/mean_episode_length", "/style_reward", "/fall_rate", "Loss/disc", "Loss/acc_real", "Loss/acc_policy",
-              "Loss/acc_mismatch", "Loss/acc_slow", "Loss/grad_penalty", "Loss/align", "Loss/uniform", "Loss/value", "Perf/total_fps"]
+              "Loss/acc_mismatch", "Loss/acc_slow", "Loss/grad_penalty", "Loss/align", "Loss/uniform", "Loss/value", "Perf/total_fps",
+              "Loss/start_weight_max_ratio", "Loss/start_fall_rate_max"]  # the last two: hard-start mining, when on
 
 
 def load_llc_runner(checkpoint: str | Path, env_cfg, latent_cfg: dict, train_cfg: dict, motion_lib):
