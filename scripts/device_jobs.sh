@@ -115,7 +115,7 @@ main)
   python -m anyskill.cli train-text "$text" --max-minutes "$minutes" --run-dir /tmp/main/run "$@" > /tmp/main/train.log 2>&1
   echo "{\"train_text_wall_s\": $(( $(date +%s) - start ))}" > /tmp/main/wall.json
   # the baselines on the run's own LLC (an --llc in ARGS): session 39's first try scored them on the shipped one
-  llc_arg=$(printf '%s\n' "$@" | grep -A1 -x -- '--llc' | grep -v -x -- '--llc' | head -1)
+  llc_arg=$(printf '%s\n' "$@" | { grep -A1 -x -- '--llc' | grep -v -x -- '--llc'; printf '%s\n' "$@" | sed -n 's/^--llc=//p'; } | head -1)
   python -m anyskill.cli text-baselines "$text" --scorer offline --out /tmp/main/baselines.json ${llc_arg:+--llc "$llc_arg"} \
     > /tmp/main/baselines.log 2>&1
   tails /tmp/main
