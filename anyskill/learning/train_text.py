@@ -313,6 +313,7 @@ class PolicySelection:
         self.best_score: float | None = None
         self.best_iteration: int | None = None
         self.best_actor: dict | None = None
+        self.unlogged: list[tuple[int, float]] = []  # (iteration, score) not yet in TensorBoard
 
     @torch.no_grad()
     def __call__(self, runner, hlc_env, iteration: int, run_dir: Path) -> None:
@@ -333,13 +334,22 @@ class PolicySelection:
         self.history.append({"iteration": iteration, "score_falls_as_zero": round(score, 3),
                              "fall_rate": float(ep["fell"].float().mean()),
                              "down_rate": float(ep["ended_down"].float().mean())})
-        if runner.logger.writer is not None:
-            runner.logger.writer.add_scalar("Selection/score_falls_as_zero", score, iteration)
+        self.unlogged.append((iteration, score))
+        self.log(runner.logger.writer)
         if self.best_score is None or score > self.best_score:
             self.best_score, self.best_iteration = score, iteration
             self.best_actor = copy.deepcopy(runner.alg.save()["actor_state_dict"])
             runner.save(str(run_dir / "model_best.pt"), infos={"selection": self.history[-1]})
         write_json_atomic(self.as_dict(), run_dir / "selection.json")  # kept up to date: a resumed run reads it
+
+    def log(self, writer) -> None:
+        """Write the scores TensorBoard has not had yet: the start's is scored before rsl-rl's first ``learn``
+        opens the writer (``writer`` None until then)."""
+        if writer is None:
+            return
+        for iteration, score in self.unlogged:
+            writer.add_scalar("Selection/score_falls_as_zero", score, iteration)
+        self.unlogged.clear()
 
     def restore(self, run_dir: Path, done: int) -> None:
         """Take up an interrupted run's selection: its history up to ``done`` iterations (``selection.json``)
@@ -384,6 +394,8 @@ class _ChunkedLearn:
             self.runner.learn(k, init_at_random_ep_len=self.lockstep)
             if self.runner.logger.writer is not None:  # rsl-rl opens a new writer, a new event file, in every learn()
                 self.runner.logger.init_logging_writer = lambda: None  # keep the first for the pieces after
+                if self.selection is not None:
+                    self.selection.log(self.runner.logger.writer)  # the start's score, taken before the writer
             self.lockstep = False
             self.done += k
             n -= k
@@ -701,16 +713,6 @@ def text_baselines(env) -> dict:
             "clip_latent_episode_hlc_steps": float(lengths.float().mean())}
 
 
-def _selection_curve(path: Path) -> tuple[list[int], list[float]] | None:
-    """(iterations, scores) of a run's policy selections from its ``selection.json`` (None if it has none)."""
-    if not path.is_file():
-        return None
-    history = json.loads(path.read_text()).get("history") or []
-    if not history:
-        return None
-    return [int(h["iteration"]) for h in history], [float(h["score_falls_as_zero"]) for h in history]
-
-
 def gif_worlds(ep: dict) -> tuple[int, int | None]:
     """The worlds whose episodes become GIFs: the highest score with the steps after a fall as 0 (the skill
     held, not a 2-second episode whose fall lands in a pose that matches the text), and, when that world spent
@@ -808,9 +810,6 @@ def evaluate_text_policy(runner, out_dir: str | Path, *, scorer_name: str, rende
             # every policy selection restarts all worlds at spread episode lengths: the short episodes just after
             # pull the episode means down for a few iterations (dotted lines), training is not lost there
             scalars = read_scalars(logs)
-            picked = _selection_curve(logs / "selection.json")
-            if picked is not None:  # the start's scoring comes before rsl-rl opens its writer: TensorBoard lacks it
-                scalars["Selection/score_falls_as_zero"] = picked
             marks = scalars.get("Selection/score_falls_as_zero", ([], []))[0][1:-1]
             plot_scalars(logs, ["Train/mean_reward", "/similarity", "/reward_text", "Train/mean_episode_length",
                                 "Loss/value", "Policy/mean_std", "Selection/score_falls_as_zero"], out_dir / "curves.png",

@@ -157,19 +157,21 @@ def test_the_policy_kept_is_the_best_scored_one_and_the_pieces_leave_no_extra_ch
 
 
 def test_the_curves_show_every_policy_selection_from_the_start(tmp_path, monkeypatch):
-    # the start's selection runs before rsl-rl opens its TensorBoard writer: the curves take them from selection.json
+    # the start's selection runs before rsl-rl opens its TensorBoard writer: it is logged once the writer exists
     import anyskill.plots as plots
     from anyskill.plots import read_scalars
 
     run = tmp_path / "run"
     runner = train_text(_stand_in_env(2, episode_length=10), _tiny_cfg(2, save_interval=100, hidden=8), run,
                         iterations=5, progress=False, select_every=2)  # fmt: skip
-    assert read_scalars(run)["Selection/score_falls_as_zero"][0] == [2, 4, 5]  # TensorBoard misses iteration 0
+    history = json.loads((run / "selection.json").read_text())["history"]
+    steps, values = read_scalars(run)["Selection/score_falls_as_zero"]
+    assert steps == [0, 2, 4, 5]  # TensorBoard has the start too
+    assert values == pytest.approx([h["score_falls_as_zero"] for h in history], abs=5e-4)  # selection.json rounds to 3
     drawn = {}
     monkeypatch.setattr(plots, "plot_scalars", lambda logs, tags, out, **kw: drawn.update(kw))
     evaluate_text_policy(runner, tmp_path / "out", scorer_name="stand-in")
-    history = json.loads((run / "selection.json").read_text())["history"]
-    assert drawn["scalars"]["Selection/score_falls_as_zero"] == ([0, 2, 4, 5], [h["score_falls_as_zero"] for h in history])
+    assert drawn["scalars"]["Selection/score_falls_as_zero"][0] == [0, 2, 4, 5]
     assert drawn["marks"] == [2, 4]  # the selections between the start and the last, where every world restarted
 
 
